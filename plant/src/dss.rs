@@ -1,0 +1,1 @@
+//! OpenDSS script reader (being written).

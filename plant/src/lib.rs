@@ -1,0 +1,20 @@
+//! # plant — the physical model of an islanded, battery-formed microgrid
+//!
+//! Data first, then assembly, then solution:
+//!
+//! - [`network`]: the feeder as data (buses, lines, loads, transformers, ...), SI units;
+//! - [`dss`]: the reader for the OpenDSS script subset that real feeders use;
+//! - [`phasor`]: compiles a [`network::Network`] into a three-phase nodal admittance
+//!   matrix and solves the unbalanced power flow, with regulator tap control;
+//! - [`sequence`]: symmetrical components, Clarke/Park transforms, VUF and PUF;
+//! - [`sparse`] and [`linalg`]: the sparse LU the solvers see, and small dense matrices
+//!   for element primitives.
+//!
+//! The plant knows nothing of scheduling.
+
+pub mod dss;
+pub mod linalg;
+pub mod network;
+pub mod phasor;
+pub mod sequence;
+pub mod sparse;

@@ -1,0 +1,411 @@
+//! The network data model: what a feeder *is*, in SI units, before any matrix is built.
+//!
+//! Every element connects to buses through [`Terminal`]s. A terminal lists, conductor by
+//! conductor, the bus node it lands on; node `0` is the ground (the reference). This is
+//! OpenDSS's convention and it is what makes zero-sequence paths come out of the data:
+//! a grounded-wye winding is a winding whose neutral conductor lands on node 0, an
+//! ungrounded wye one whose neutral lands on a node of its own, a delta winding has no
+//! neutral conductor at all. The solver ([`crate::phasor`]) compiles this model into a
+//! nodal admittance matrix and never looks at connection names.
+//!
+//! Units: ohm, siemens, farad, metre, volt, ampere, watt, var, hertz, radian. Per-unit
+//! values carry `_pu` or `_pct` in their name together with the base they refer to.
+//!
+//! ```
+//! use plant::network::{Network, Terminal};
+//! let t = Terminal::new("650", vec![1, 2, 3]);
+//! assert_eq!(t.bus, "650");
+//! let net = Network::new("empty");
+//! assert!(net.lines.is_empty());
+//! ```
+
+use crate::linalg::RMat;
+use num_complex::Complex64;
+use std::collections::HashMap;
+
+/// Where an element's conductors land: a bus and, per conductor, a node number of that
+/// bus (1, 2, 3, ... for phases and neutrals; 0 = ground).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Terminal {
+    /// Bus name, lower case.
+    pub bus: String,
+    /// Node of `bus` for each conductor, in conductor order; 0 is ground.
+    pub nodes: Vec<u32>,
+}
+
+impl Terminal {
+    /// A terminal on `bus` (lower-cased) with the given conductor-to-node map.
+    pub fn new(bus: &str, nodes: Vec<u32>) -> Self {
+        Self {
+            bus: bus.to_ascii_lowercase(),
+            nodes,
+        }
+    }
+}
+
+/// Winding or load connection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Connection {
+    /// Star: each phase between its conductor and the neutral conductor.
+    Wye,
+    /// Delta: phase k between conductor k and conductor k+1 (cyclic); for a 1-phase
+    /// element, between its two conductors.
+    Delta,
+}
+
+/// A series R-L with shunt C, per phase matrices per metre (OpenDSS Line).
+#[derive(Debug, Clone)]
+pub struct Line {
+    /// Element name, lower case (without the `line.` prefix).
+    pub name: String,
+    /// Number of phase conductors.
+    pub phases: usize,
+    /// Sending end; `nodes.len() == phases`.
+    pub bus1: Terminal,
+    /// Receiving end; `nodes.len() == phases`.
+    pub bus2: Terminal,
+    /// Length in metres.
+    pub length_m: f64,
+    /// Series resistance matrix, ohm per metre.
+    pub r_ohm_per_m: RMat,
+    /// Series reactance matrix, ohm per metre, at `x_frequency_hz`.
+    pub x_ohm_per_m: RMat,
+    /// Frequency at which `x_ohm_per_m` was given, Hz.
+    pub x_frequency_hz: f64,
+    /// Shunt capacitance matrix (nodal form, Maxwell's), farad per metre; half of it sits
+    /// at each end of the pi section.
+    pub c_f_per_m: RMat,
+    /// Name of the line code it came from, if any.
+    pub linecode: Option<String>,
+    /// Declared as a switch (`switch=yes`).
+    pub is_switch: bool,
+    /// Terminal 1 and terminal 2 closed (`Open`/`Close` commands act on these).
+    pub closed: [bool; 2],
+    /// False when the element is disabled (`enabled=no`); a disabled element is not in
+    /// the circuit at all.
+    pub enabled: bool,
+}
+
+/// OpenDSS load models supported here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadModel {
+    /// Model 1: constant P and Q.
+    ConstantPq,
+    /// Model 2: constant impedance.
+    ConstantZ,
+    /// Model 5: constant current magnitude, at the power factor angle from the voltage.
+    ConstantI,
+}
+
+/// A load (OpenDSS Load). Powers are totals over the load's phases at rated voltage.
+#[derive(Debug, Clone)]
+pub struct Load {
+    /// Element name, lower case.
+    pub name: String,
+    /// Number of phases (branches).
+    pub phases: usize,
+    /// Wye: conductors are the phases then the neutral (`nodes.len() == phases + 1`);
+    /// Delta: conductors are the phases (`phases` conductors for 3 phases, 2 for 1 phase).
+    pub bus1: Terminal,
+    /// Connection of the load branches.
+    pub conn: Connection,
+    /// Rated voltage as OpenDSS gives it, kV: line-line for 2- and 3-phase loads, the
+    /// voltage across the branch for 1-phase loads.
+    pub kv: f64,
+    /// Total active power at rated voltage, W.
+    pub p_w: f64,
+    /// Total reactive power at rated voltage, var.
+    pub q_var: f64,
+    /// Voltage dependence.
+    pub model: LoadModel,
+    /// Below this branch voltage (pu of the branch base) the load becomes constant Z.
+    pub vminpu: f64,
+    /// Above this branch voltage (pu of the branch base) the load becomes constant Z.
+    pub vmaxpu: f64,
+    /// Below this (pu) OpenDSS uses the plain rated-voltage impedance.
+    pub vlowpu: f64,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+impl Load {
+    /// Voltage base of one load branch, V (OpenDSS's `VBase`).
+    pub fn branch_vbase_v(&self) -> f64 {
+        match (self.conn, self.phases) {
+            (Connection::Wye, 1) => self.kv * 1000.0,
+            (Connection::Wye, _) => self.kv * 1000.0 / 3f64.sqrt(),
+            (Connection::Delta, _) => self.kv * 1000.0,
+        }
+    }
+}
+
+/// A shunt capacitor bank (OpenDSS Capacitor), all steps in service.
+#[derive(Debug, Clone)]
+pub struct Capacitor {
+    /// Element name, lower case.
+    pub name: String,
+    /// Number of phases.
+    pub phases: usize,
+    /// Phase conductors, `phases` of them.
+    pub bus1: Terminal,
+    /// The other side of each phase capacitor (wye: by default ground, node 0 for every
+    /// conductor); unused for delta.
+    pub bus2: Terminal,
+    /// Wye (each phase bus1 -> bus2) or Delta (between bus1 phases).
+    pub conn: Connection,
+    /// Rated reactive power of the bank, total over phases and steps, var.
+    pub q_var: f64,
+    /// Rated voltage, kV: line-line for 2- and 3-phase banks, across the unit for 1-phase.
+    pub kv: f64,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+impl Capacitor {
+    /// Capacitance of one phase unit, F, at `frequency_hz`.
+    pub fn phase_capacitance_f(&self, frequency_hz: f64) -> f64 {
+        let v = match (self.conn, self.phases) {
+            (Connection::Wye, 1) => self.kv * 1000.0,
+            (Connection::Wye, _) => self.kv * 1000.0 / 3f64.sqrt(),
+            (Connection::Delta, _) => self.kv * 1000.0,
+        };
+        let q_phase = self.q_var / self.phases as f64;
+        q_phase / (2.0 * std::f64::consts::PI * frequency_hz * v * v)
+    }
+}
+
+/// One winding of a transformer.
+#[derive(Debug, Clone)]
+pub struct Winding {
+    /// Conductors: the phases, then for a wye winding its neutral
+    /// (`nodes.len() == phases + 1` for wye, `phases` for delta).
+    pub terminal: Terminal,
+    /// Connection of this winding.
+    pub conn: Connection,
+    /// Rated voltage, kV: line-line for 2- and 3-phase transformers, the winding voltage
+    /// for 1-phase ones.
+    pub kv: f64,
+    /// Rated power, kVA (winding 1's is the base of the leakage reactances).
+    pub kva: f64,
+    /// Winding resistance, percent on the winding's own kVA and kV.
+    pub r_pct: f64,
+    /// Present tap, pu of `kv`.
+    pub tap_pu: f64,
+    /// Lowest tap, pu.
+    pub min_tap_pu: f64,
+    /// Highest tap, pu.
+    pub max_tap_pu: f64,
+    /// Number of tap steps between `min_tap_pu` and `max_tap_pu`.
+    pub num_taps: u32,
+    /// Neutral resistance to ground, ohm; negative: the neutral conductor is connected as
+    /// its bus spec says (solidly, or not at all).
+    pub rneut_ohm: f64,
+    /// Neutral reactance to ground, ohm (used only with `rneut_ohm >= 0`).
+    pub xneut_ohm: f64,
+}
+
+impl Winding {
+    /// Size of one tap step, pu.
+    pub fn tap_step_pu(&self) -> f64 {
+        if self.num_taps == 0 {
+            0.0
+        } else {
+            (self.max_tap_pu - self.min_tap_pu) / self.num_taps as f64
+        }
+    }
+}
+
+/// A 1-, 2- or 3-phase transformer of two or more windings (OpenDSS Transformer).
+#[derive(Debug, Clone)]
+pub struct Transformer {
+    /// Element name, lower case.
+    pub name: String,
+    /// Number of phases.
+    pub phases: usize,
+    /// Windings, winding 1 first.
+    pub windings: Vec<Winding>,
+    /// Short-circuit reactances in percent on winding 1's kVA, in OpenDSS's `XscArray`
+    /// order: (1-2, 1-3, ..., 1-n, 2-3, ..., 2-n, ...). For two windings: [XHL]; for three:
+    /// [XHL, XHT, XLT].
+    pub xsc_pct: Vec<f64>,
+    /// No-load (core) losses, percent of winding 1's kVA.
+    pub noload_loss_pct: f64,
+    /// Magnetising current, percent of winding 1's rated current.
+    pub imag_pct: f64,
+    /// OpenDSS's anti-floating admittance, parts per million of each diagonal susceptance.
+    pub ppm_antifloat: f64,
+    /// Name of the bank it belongs to (reporting only).
+    pub bank: Option<String>,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+/// A tap-changer control (OpenDSS RegControl). Voltages are on the PT secondary.
+#[derive(Debug, Clone)]
+pub struct RegControl {
+    /// Element name, lower case.
+    pub name: String,
+    /// Controlled transformer, lower case.
+    pub transformer: String,
+    /// Controlled (and monitored) winding, 1-based as in OpenDSS.
+    pub winding: usize,
+    /// Voltage set point on the PT secondary, V.
+    pub vreg_v: f64,
+    /// Total bandwidth on the PT secondary, V (in band when |v - vreg| <= band / 2).
+    pub band_v: f64,
+    /// PT ratio (primary V over secondary V).
+    pub pt_ratio: f64,
+    /// CT primary rating, A (line-drop compensator current base).
+    pub ct_primary_a: f64,
+    /// Line-drop compensator resistance, V at rated CT current.
+    pub r_ldc_v: f64,
+    /// Line-drop compensator reactance, V at rated CT current.
+    pub x_ldc_v: f64,
+    /// Phase of the winding whose voltage and current are monitored, 1-based.
+    pub pt_phase: usize,
+    /// Time delay before a tap change, s (orders control actions in a static solution).
+    pub delay_s: f64,
+    /// Most tap steps in one control action.
+    pub max_tap_change: u32,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+/// An ideal voltage source behind its sequence impedances (OpenDSS Vsource / Circuit).
+#[derive(Debug, Clone)]
+pub struct Vsource {
+    /// Element name, lower case.
+    pub name: String,
+    /// Number of phases.
+    pub phases: usize,
+    /// Phase conductors.
+    pub bus1: Terminal,
+    /// Far side of the source (default: ground on every conductor).
+    pub bus2: Terminal,
+    /// Base voltage, line-line kV (phase voltage for 1-phase sources).
+    pub base_kv: f64,
+    /// Voltage magnitude in pu of `base_kv`.
+    pub pu: f64,
+    /// Angle of phase 1, rad.
+    pub angle_rad: f64,
+    /// Source frequency, Hz.
+    pub frequency_hz: f64,
+    /// Positive-sequence impedance, ohm.
+    pub z1_ohm: Complex64,
+    /// Zero-sequence impedance, ohm.
+    pub z0_ohm: Complex64,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+/// How controls act in a solution (OpenDSS `Set ControlMode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlMode {
+    /// Control actions executed in order of their delays until none is pending.
+    Static,
+    /// Like static, but all time is event driven (treated as static in a snapshot).
+    Event,
+    /// No control action: taps stay where they are.
+    Off,
+}
+
+/// Solution options (OpenDSS `Set`).
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// System frequency, Hz.
+    pub base_frequency_hz: f64,
+    /// Candidate line-line voltage bases, kV (`Set VoltageBases`).
+    pub voltage_bases_kv: Vec<f64>,
+    /// Control mode.
+    pub control_mode: ControlMode,
+    /// Most control iterations in one solve.
+    pub max_control_iter: usize,
+    /// Most power-flow iterations in one solve.
+    pub max_iter: usize,
+    /// Convergence tolerance, pu of the node voltage bases (OpenDSS: 1e-4).
+    pub tolerance_pu: f64,
+    /// Multiplier on every load's P and Q.
+    pub load_mult: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            base_frequency_hz: 60.0,
+            voltage_bases_kv: Vec::new(),
+            control_mode: ControlMode::Static,
+            max_control_iter: 10,
+            max_iter: 15,
+            tolerance_pu: 1e-4,
+            load_mult: 1.0,
+        }
+    }
+}
+
+/// A whole circuit: elements and options, as read from a script.
+#[derive(Debug, Clone)]
+pub struct Network {
+    /// Circuit name, lower case.
+    pub name: String,
+    /// Solution options.
+    pub options: Options,
+    /// Sources; the first is the circuit's own (`New Circuit`).
+    pub vsources: Vec<Vsource>,
+    /// Lines and switches.
+    pub lines: Vec<Line>,
+    /// Loads.
+    pub loads: Vec<Load>,
+    /// Capacitors.
+    pub capacitors: Vec<Capacitor>,
+    /// Transformers (including regulator transformers).
+    pub transformers: Vec<Transformer>,
+    /// Tap-changer controls.
+    pub reg_controls: Vec<RegControl>,
+    /// Explicit line-line voltage bases by bus, kV (`SetkVBase`), overriding
+    /// `CalcVoltageBases`.
+    pub bus_kv_base: HashMap<String, f64>,
+    /// Bus coordinates, if a `BusCoords` file was read: (x, y) in the file's units.
+    pub bus_coords: HashMap<String, (f64, f64)>,
+    /// True when the script asked for `CalcVoltageBases`.
+    pub calc_voltage_bases: bool,
+    /// Number of `Solve` commands the script gave.
+    pub solve_requests: usize,
+}
+
+impl Network {
+    /// An empty circuit with default options.
+    pub fn new(name: &str) -> Self {
+        Self {
+            name: name.to_ascii_lowercase(),
+            options: Options::default(),
+            vsources: Vec::new(),
+            lines: Vec::new(),
+            loads: Vec::new(),
+            capacitors: Vec::new(),
+            transformers: Vec::new(),
+            reg_controls: Vec::new(),
+            bus_kv_base: HashMap::new(),
+            bus_coords: HashMap::new(),
+            calc_voltage_bases: false,
+            solve_requests: 0,
+        }
+    }
+
+    /// The transformer called `name` (lower case), if any.
+    pub fn transformer(&self, name: &str) -> Option<&Transformer> {
+        self.transformers.iter().find(|t| t.name == name)
+    }
+
+    /// Mutable access to the transformer called `name` (lower case).
+    pub fn transformer_mut(&mut self, name: &str) -> Option<&mut Transformer> {
+        self.transformers.iter_mut().find(|t| t.name == name)
+    }
+
+    /// Total rated load, (W, var), before `load_mult`.
+    pub fn total_load(&self) -> (f64, f64) {
+        self.loads
+            .iter()
+            .filter(|l| l.enabled)
+            .fold((0.0, 0.0), |(p, q), l| (p + l.p_w, q + l.q_var))
+    }
+}

@@ -1,0 +1,1 @@
+//! Phasor power flow.
