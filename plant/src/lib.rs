@@ -12,6 +12,9 @@
 //!
 //! The plant knows nothing of scheduling.
 
+// Index loops over small dense and sparse matrices read like the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
 pub mod dss;
 pub mod linalg;
 pub mod network;

@@ -206,7 +206,9 @@ impl CMat {
 
     /// True when every entry is finite.
     pub fn is_finite(&self) -> bool {
-        self.data.iter().all(|v| v.re.is_finite() && v.im.is_finite())
+        self.data
+            .iter()
+            .all(|v| v.re.is_finite() && v.im.is_finite())
     }
 }
 

@@ -1,1 +1,558 @@
-//! Sparse LU.
+//! Sparse LU factorisation with a fixed symbolic structure, for nodal matrices.
+//!
+//! Solves `A x = b` for a square sparse `A` with a symmetric (or symmetrised) pattern, as
+//! nodal admittance and conductance matrices have:
+//!
+//! 1. [`Symbolic::analyse`] orders the unknowns by minimum degree on the graph of
+//!    `A + A^T` and records the fill-in pattern of `L` and `U` (`P A P^T = L U`, `L` unit
+//!    lower triangular, `U` upper triangular with the same pattern as `L^T`), together with
+//!    the list of every update `U(a,b) -= L(a,k) U(k,b)` the numeric phase will make.
+//! 2. [`Lu::factor`] / [`Lu::refactor`] run that list on new values: no allocation, no
+//!    search, so a changed tap or a breaker operation costs one numeric refactorisation.
+//! 3. [`Lu::solve_in_place`] does the forward and backward substitutions.
+//!
+//! There is no numerical pivoting: the order is chosen for sparsity alone. That is sound
+//! for nodal matrices, whose diagonals dominate their rows up to ideal-transformer and
+//! floating-delta cases; a pivot that falls to `1e-13` of its original row scale is
+//! reported as [`SparseError::ZeroPivot`] with the unknown's index, which for a nodal
+//! matrix means an isolated or floating node.
+//!
+//! ```
+//! use plant::sparse::{Lu, Symbolic, Triplets};
+//! // [[4, 1], [1, 3]] x = [1, 2]
+//! let mut a = Triplets::new(2);
+//! a.push(0, 0, 4.0);
+//! a.push(0, 1, 1.0);
+//! a.push(1, 0, 1.0);
+//! a.push(1, 1, 3.0);
+//! let sym = Symbolic::analyse(2, a.pattern());
+//! let lu = Lu::factor(&sym, &a).unwrap();
+//! let mut x = vec![1.0, 2.0];
+//! lu.solve_in_place(&mut x);
+//! assert!((x[0] - 1.0 / 11.0).abs() < 1e-14 && (x[1] - 7.0 / 11.0).abs() < 1e-14);
+//! ```
+
+use num_complex::Complex64;
+use std::collections::{BTreeSet, BinaryHeap};
+use std::ops::{Add, AddAssign, Div, Mul, Sub, SubAssign};
+use std::sync::Arc;
+
+/// Field the factorisation works over (real for EMT conductances, complex for phasors).
+pub trait Scalar:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + AddAssign
+    + SubAssign
+    + Send
+    + Sync
+    + 'static
+{
+    /// Additive identity.
+    fn zero() -> Self;
+    /// Magnitude (for pivot checks).
+    fn magnitude(self) -> f64;
+}
+
+impl Scalar for f64 {
+    fn zero() -> Self {
+        0.0
+    }
+    fn magnitude(self) -> f64 {
+        self.abs()
+    }
+}
+
+impl Scalar for Complex64 {
+    fn zero() -> Self {
+        Complex64::new(0.0, 0.0)
+    }
+    fn magnitude(self) -> f64 {
+        self.norm()
+    }
+}
+
+/// Errors of the sparse factorisation.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SparseError {
+    /// A pivot vanished: unknown `index` (in the caller's numbering) has no path to the
+    /// rest of the system, or the matrix is singular there.
+    #[error(
+        "zero pivot at unknown {index} (|pivot| = {magnitude:e}): the matrix is singular there"
+    )]
+    ZeroPivot {
+        /// Unknown index in the caller's numbering.
+        index: usize,
+        /// Magnitude of the pivot that vanished.
+        magnitude: f64,
+    },
+    /// An entry lies outside the analysed pattern.
+    #[error("entry ({row}, {col}) is not in the analysed sparsity pattern")]
+    NotInPattern {
+        /// Row index.
+        row: usize,
+        /// Column index.
+        col: usize,
+    },
+    /// A value is NaN or infinite.
+    #[error("entry ({row}, {col}) is not finite")]
+    NotFinite {
+        /// Row index.
+        row: usize,
+        /// Column index.
+        col: usize,
+    },
+}
+
+/// A matrix under assembly: (row, column, value) triplets, duplicates summed.
+#[derive(Debug, Clone)]
+pub struct Triplets<T> {
+    n: usize,
+    entries: Vec<(usize, usize, T)>,
+}
+
+impl<T: Scalar> Triplets<T> {
+    /// An empty n-by-n matrix.
+    pub fn new(n: usize) -> Self {
+        Self {
+            n,
+            entries: Vec::new(),
+        }
+    }
+
+    /// Order of the matrix.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Adds `v` at (row, col).
+    pub fn push(&mut self, row: usize, col: usize, v: T) {
+        debug_assert!(row < self.n && col < self.n);
+        self.entries.push((row, col, v));
+    }
+
+    /// Removes every entry, keeping the order.
+    pub fn clear(&mut self) {
+        self.entries.clear();
+    }
+
+    /// Positions of the entries (with repeats).
+    pub fn pattern(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.entries.iter().map(|&(r, c, _)| (r, c))
+    }
+
+    /// The entries.
+    pub fn entries(&self) -> &[(usize, usize, T)] {
+        &self.entries
+    }
+
+    /// `y = A x` (for residual checks).
+    pub fn mul_vec(&self, x: &[T]) -> Vec<T> {
+        let mut y = vec![T::zero(); self.n];
+        for &(r, c, v) in &self.entries {
+            y[r] += v * x[c];
+        }
+        y
+    }
+}
+
+/// One update of the numeric phase: `vals[target] -= vals[l] * vals[u]`.
+#[derive(Debug, Clone, Copy)]
+struct Update {
+    l: u32,
+    u: u32,
+    target: u32,
+}
+
+/// Ordering and fill pattern of an LU factorisation, shared by every numeric factor of
+/// matrices with that pattern.
+#[derive(Debug)]
+pub struct Symbolic {
+    n: usize,
+    /// `perm[k]` = original index of the k-th pivot.
+    perm: Vec<usize>,
+    /// `iperm[i]` = pivot position of original index i.
+    iperm: Vec<usize>,
+    /// Off-diagonal pattern of row k of U (= column k of L), permuted indices > k.
+    ptr: Vec<usize>,
+    idx: Vec<u32>,
+    /// Updates made when pivot k is eliminated: `upd[upd_ptr[k]..upd_ptr[k+1]]`.
+    upd_ptr: Vec<usize>,
+    upd: Vec<Update>,
+}
+
+impl Symbolic {
+    /// Minimum-degree ordering and symbolic factorisation of an n-by-n pattern (entries
+    /// may repeat; the pattern is symmetrised; every diagonal is taken as present).
+    pub fn analyse(n: usize, pattern: impl Iterator<Item = (usize, usize)>) -> Arc<Self> {
+        let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
+        for (r, c) in pattern {
+            if r != c {
+                adj[r].insert(c);
+                adj[c].insert(r);
+            }
+        }
+        // Minimum degree with a lazy heap (ties broken by the lower index).
+        let mut heap: BinaryHeap<std::cmp::Reverse<(usize, usize)>> = (0..n)
+            .map(|i| std::cmp::Reverse((adj[i].len(), i)))
+            .collect();
+        let mut eliminated = vec![false; n];
+        let mut perm = Vec::with_capacity(n);
+        let mut pattern_of: Vec<Vec<usize>> = vec![Vec::new(); n];
+        while let Some(std::cmp::Reverse((deg, v))) = heap.pop() {
+            if eliminated[v] || deg != adj[v].len() {
+                continue;
+            }
+            eliminated[v] = true;
+            perm.push(v);
+            let nb: Vec<usize> = adj[v].iter().copied().collect();
+            for &a in &nb {
+                adj[a].remove(&v);
+                for &b in &nb {
+                    if a != b {
+                        adj[a].insert(b);
+                    }
+                }
+            }
+            for &a in &nb {
+                heap.push(std::cmp::Reverse((adj[a].len(), a)));
+            }
+            pattern_of[v] = nb;
+            adj[v].clear();
+        }
+        let mut iperm = vec![0; n];
+        for (k, &v) in perm.iter().enumerate() {
+            iperm[v] = k;
+        }
+        let mut ptr = Vec::with_capacity(n + 1);
+        let mut idx = Vec::new();
+        ptr.push(0);
+        for &v in &perm {
+            let mut cols: Vec<u32> = pattern_of[v].iter().map(|&j| iperm[j] as u32).collect();
+            cols.sort_unstable();
+            idx.extend_from_slice(&cols);
+            ptr.push(idx.len());
+        }
+        let mut sym = Symbolic {
+            n,
+            perm,
+            iperm,
+            ptr,
+            idx,
+            upd_ptr: Vec::with_capacity(n + 1),
+            upd: Vec::new(),
+        };
+        // Record the updates of the right-looking elimination.
+        sym.upd_ptr.push(0);
+        let m = sym.idx.len();
+        let mut upd = Vec::new();
+        for k in 0..n {
+            let (s, e) = (sym.ptr[k], sym.ptr[k + 1]);
+            for pa in s..e {
+                let a = sym.idx[pa] as usize;
+                for pb in s..e {
+                    let b = sym.idx[pb] as usize;
+                    let target = sym
+                        .slot_permuted(a, b)
+                        .expect("fill pattern is closed under elimination");
+                    upd.push(Update {
+                        l: (n + m + pa) as u32,
+                        u: (n + pb) as u32,
+                        target: target as u32,
+                    });
+                }
+            }
+            sym.upd_ptr.push(upd.len());
+        }
+        sym.upd = upd;
+        Arc::new(sym)
+    }
+
+    /// Order of the matrix.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Number of stored off-diagonal entries in L (equal to that in U).
+    pub fn nnz_l(&self) -> usize {
+        self.idx.len()
+    }
+
+    /// Slot in the value array of permuted position (a, b).
+    fn slot_permuted(&self, a: usize, b: usize) -> Option<usize> {
+        let n = self.n;
+        let m = self.idx.len();
+        use std::cmp::Ordering::*;
+        match a.cmp(&b) {
+            Equal => Some(a),
+            Less => {
+                let row = &self.idx[self.ptr[a]..self.ptr[a + 1]];
+                row.binary_search(&(b as u32))
+                    .ok()
+                    .map(|p| n + self.ptr[a] + p)
+            }
+            Greater => {
+                let col = &self.idx[self.ptr[b]..self.ptr[b + 1]];
+                col.binary_search(&(a as u32))
+                    .ok()
+                    .map(|p| n + m + self.ptr[b] + p)
+            }
+        }
+    }
+
+    /// Slot of original position (row, col).
+    fn slot(&self, row: usize, col: usize) -> Option<usize> {
+        self.slot_permuted(self.iperm[row], self.iperm[col])
+    }
+
+    /// Precomputes the slot of every triplet of `a`, so that repeated refactorisations of
+    /// matrices assembled in the same order skip the search.
+    pub fn scatter_map<T: Scalar>(&self, a: &Triplets<T>) -> Result<Vec<u32>, SparseError> {
+        a.entries
+            .iter()
+            .map(|&(r, c, _)| {
+                self.slot(r, c)
+                    .map(|s| s as u32)
+                    .ok_or(SparseError::NotInPattern { row: r, col: c })
+            })
+            .collect()
+    }
+}
+
+/// Numeric LU factors of a matrix with a [`Symbolic`] pattern.
+#[derive(Debug, Clone)]
+pub struct Lu<T> {
+    sym: Arc<Symbolic>,
+    /// [diag (n) | U off-diagonals (m) | L off-diagonals (m)].
+    vals: Vec<T>,
+    /// Magnitude scale of each permuted row before elimination (pivot checks).
+    scale: Vec<f64>,
+}
+
+impl<T: Scalar> Lu<T> {
+    /// Factors `a`, whose pattern must lie within `sym`'s.
+    pub fn factor(sym: &Arc<Symbolic>, a: &Triplets<T>) -> Result<Self, SparseError> {
+        let map = sym.scatter_map(a)?;
+        let mut lu = Lu {
+            sym: Arc::clone(sym),
+            vals: vec![T::zero(); sym.n + 2 * sym.idx.len()],
+            scale: vec![0.0; sym.n],
+        };
+        lu.refactor_mapped(a, &map)?;
+        Ok(lu)
+    }
+
+    /// Refactors with the values of `a` (same pattern as analysed).
+    pub fn refactor(&mut self, a: &Triplets<T>) -> Result<(), SparseError> {
+        let map = self.sym.scatter_map(a)?;
+        self.refactor_mapped(a, &map)
+    }
+
+    /// Refactors with the values of `a`, using a map from [`Symbolic::scatter_map`] made
+    /// for a matrix assembled in the same order.
+    pub fn refactor_mapped(&mut self, a: &Triplets<T>, map: &[u32]) -> Result<(), SparseError> {
+        let sym = &*self.sym;
+        let n = sym.n;
+        self.vals.iter_mut().for_each(|v| *v = T::zero());
+        self.scale.iter_mut().for_each(|v| *v = 0.0);
+        for (&(r, c, v), &s) in a.entries.iter().zip(map) {
+            if !v.magnitude().is_finite() {
+                return Err(SparseError::NotFinite { row: r, col: c });
+            }
+            self.vals[s as usize] += v;
+            let k = sym.iperm[r];
+            self.scale[k] = self.scale[k].max(v.magnitude());
+        }
+        let m = sym.idx.len();
+        for k in 0..n {
+            let piv = self.vals[k];
+            let mag = piv.magnitude();
+            if mag.is_nan() || mag <= 1e-13 * self.scale[k] || mag == 0.0 {
+                return Err(SparseError::ZeroPivot {
+                    index: sym.perm[k],
+                    magnitude: mag,
+                });
+            }
+            for p in sym.ptr[k]..sym.ptr[k + 1] {
+                let l = self.vals[n + m + p] / piv;
+                self.vals[n + m + p] = l;
+            }
+            for u in &sym.upd[sym.upd_ptr[k]..sym.upd_ptr[k + 1]] {
+                let d = self.vals[u.l as usize] * self.vals[u.u as usize];
+                self.vals[u.target as usize] -= d;
+            }
+        }
+        Ok(())
+    }
+
+    /// Solves `A x = b`; `x` holds `b` on entry and the solution on return.
+    pub fn solve_in_place(&self, x: &mut [T]) {
+        let mut work = vec![T::zero(); self.sym.n];
+        self.solve_with_work(x, &mut work);
+    }
+
+    /// Like [`Lu::solve_in_place`] with a caller-owned work vector of length n (no
+    /// allocation: for hot loops).
+    pub fn solve_with_work(&self, x: &mut [T], work: &mut [T]) {
+        let sym = &*self.sym;
+        let n = sym.n;
+        let m = sym.idx.len();
+        for k in 0..n {
+            work[k] = x[sym.perm[k]];
+        }
+        let (diag, rest) = self.vals.split_at(n);
+        let (upper, lower) = rest.split_at(m);
+        for k in 0..n {
+            let yk = work[k];
+            for p in sym.ptr[k]..sym.ptr[k + 1] {
+                let i = sym.idx[p] as usize;
+                let d = lower[p] * yk;
+                work[i] -= d;
+            }
+        }
+        for k in (0..n).rev() {
+            let mut s = work[k];
+            for p in sym.ptr[k]..sym.ptr[k + 1] {
+                let j = sym.idx[p] as usize;
+                s -= upper[p] * work[j];
+            }
+            work[k] = s / diag[k];
+        }
+        for k in 0..n {
+            x[sym.perm[k]] = work[k];
+        }
+    }
+
+    /// The symbolic structure.
+    pub fn symbolic(&self) -> &Arc<Symbolic> {
+        &self.sym
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+
+    /// A random sparse, diagonally dominant, non-symmetric complex matrix: the sparse
+    /// solve must match a dense LU (nalgebra) to 1e-10 relative.
+    #[test]
+    fn matches_dense_solve_on_random_matrix() {
+        let n = 60;
+        let mut seed = 7;
+        let mut a = Triplets::new(n);
+        let mut dense = nalgebra::DMatrix::<Complex64>::zeros(n, n);
+        for i in 0..n {
+            for _ in 0..3 {
+                let j = (lcg(&mut seed) * n as f64) as usize % n;
+                if j == i {
+                    continue;
+                }
+                let v = Complex64::new(lcg(&mut seed) - 0.5, lcg(&mut seed) - 0.5);
+                let w = Complex64::new(lcg(&mut seed) - 0.5, lcg(&mut seed) - 0.5);
+                a.push(i, j, v);
+                a.push(j, i, w);
+                dense[(i, j)] += v;
+                dense[(j, i)] += w;
+            }
+        }
+        for i in 0..n {
+            let rowsum: f64 = (0..n).map(|j| dense[(i, j)].norm()).sum();
+            let d = Complex64::new(rowsum + 1.0, 0.3);
+            a.push(i, i, d);
+            dense[(i, i)] += d;
+        }
+        let b: Vec<Complex64> = (0..n)
+            .map(|_| Complex64::new(lcg(&mut seed), lcg(&mut seed)))
+            .collect();
+        let sym = Symbolic::analyse(n, a.pattern());
+        let lu = Lu::factor(&sym, &a).unwrap();
+        let mut x = b.clone();
+        lu.solve_in_place(&mut x);
+        let xd = dense
+            .lu()
+            .solve(&nalgebra::DVector::from_vec(b.clone()))
+            .unwrap();
+        let err: f64 = (0..n).map(|i| (x[i] - xd[i]).norm()).fold(0.0, f64::max);
+        let scale: f64 = (0..n).map(|i| xd[i].norm()).fold(0.0, f64::max);
+        assert!(err < 1e-10 * scale, "error {err:e} vs scale {scale:e}");
+        // residual
+        let r = a.mul_vec(&x);
+        let res: f64 = (0..n).map(|i| (r[i] - b[i]).norm()).fold(0.0, f64::max);
+        assert!(res < 1e-10, "residual {res:e}");
+    }
+
+    /// Refactoring with new values on the same pattern gives the new solution.
+    #[test]
+    fn refactor_reuses_pattern() {
+        let mut a = Triplets::new(3);
+        for (r, c, v) in [
+            (0, 0, 2.0),
+            (0, 1, -1.0),
+            (1, 0, -1.0),
+            (1, 1, 2.0),
+            (2, 2, 1.0),
+        ] {
+            a.push(r, c, v);
+        }
+        a.push(1, 2, -1.0);
+        a.push(2, 1, -1.0);
+        let sym = Symbolic::analyse(3, a.pattern());
+        let mut lu = Lu::factor(&sym, &a).unwrap();
+        let mut x = vec![1.0, 0.0, 0.0];
+        lu.solve_in_place(&mut x);
+        // [[2,-1,0],[-1,2,-1],[0,-1,1]]^-1 e1 = [1,1,1]
+        for v in &x {
+            assert!((v - 1.0).abs() < 1e-14);
+        }
+        let mut b = a.clone();
+        b.clear();
+        for &(r, c, v) in a.entries() {
+            b.push(r, c, 2.0 * v);
+        }
+        lu.refactor(&b).unwrap();
+        let mut x = vec![1.0, 0.0, 0.0];
+        lu.solve_in_place(&mut x);
+        for v in &x {
+            assert!((v - 0.5).abs() < 1e-14);
+        }
+    }
+
+    /// An isolated unknown (empty row) is reported by its index.
+    #[test]
+    fn isolated_unknown_is_a_zero_pivot() {
+        let mut a = Triplets::new(3);
+        a.push(0, 0, 1.0);
+        a.push(1, 1, 1.0);
+        a.push(2, 2, 0.0);
+        let sym = Symbolic::analyse(3, a.pattern());
+        match Lu::factor(&sym, &a) {
+            Err(SparseError::ZeroPivot { index, .. }) => assert_eq!(index, 2),
+            other => panic!("expected a zero pivot, got {other:?}"),
+        }
+    }
+
+    /// Fill-in on a star graph stays small when the hub is ordered last.
+    #[test]
+    fn minimum_degree_orders_the_hub_last() {
+        let n = 50;
+        let mut a = Triplets::new(n);
+        for i in 0..n {
+            a.push(i, i, 4.0);
+            if i > 0 {
+                a.push(0, i, 1.0);
+                a.push(i, 0, 1.0);
+            }
+        }
+        let sym = Symbolic::analyse(n, a.pattern());
+        assert_eq!(sym.nnz_l(), n - 1, "no fill-in beyond the original edges");
+    }
+}

@@ -1,1 +1,0 @@
-//! Phasor power flow.

@@ -1,0 +1,1051 @@
+//! Three-phase unbalanced power flow by fixed-point current injection.
+//!
+//! The network is compiled into the nodal admittance matrix `Y` of every phase, neutral
+//! and internal node (ground eliminated), stamped from the element primitives of
+//! [`yprim`]: lines, transformers, capacitors, source impedances, and every load's
+//! admittance at rated voltage. The loads' departure from that admittance is an injected
+//! current, so the solution is the fixed point of
+//!
+//! ```text
+//!     Y V(k+1) = I_source - sum_loads ( I_load(V(k)) - Y_load V(k) )
+//! ```
+//!
+//! with `Y` factored once ([`crate::sparse`]). The iteration stops when no node voltage
+//! moves by more than the tolerance (pu of its base). This is OpenDSS's own "normal"
+//! solution, and it converges in a few iterations on distribution feeders from a
+//! no-load (flat) start; in a time series each solve starts from the last one.
+//!
+//! Regulator controls ([`crate::network::RegControl`]) act in a static control loop as in
+//! OpenDSS: after each converged solution every out-of-band regulator asks for a tap
+//! change, the pending requests with the shortest delay are carried out, and the feeder
+//! is solved again, until every regulated voltage is in band.
+//!
+//! ```no_run
+//! use plant::{dss, phasor::PowerFlow};
+//! let script = dss::read_file("scenarios/ieee123/IEEE123Master.dss".as_ref()).unwrap();
+//! let mut pf = PowerFlow::new(&script.network).unwrap();
+//! let report = pf.solve().unwrap();
+//! println!("{} iterations, losses {:.1} kW", report.iterations, pf.losses().re / 1e3);
+//! ```
+
+pub mod yprim;
+
+use crate::linalg::CMat;
+use crate::network::{Connection, ControlMode, LoadModel, Network};
+use crate::sparse::{Lu, SparseError, Symbolic, Triplets};
+use num_complex::Complex64;
+use std::collections::HashMap;
+use std::sync::Arc;
+
+/// Errors of the phasor solution. Each names the element or node concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum PhasorError {
+    /// The circuit has no enabled voltage source.
+    #[error("the circuit has no enabled voltage source")]
+    NoSource,
+    /// An element's primitive matrix could not be built.
+    #[error("{element}: {reason}")]
+    BadElement {
+        /// Element, as `Class.name`.
+        element: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A conductor count does not match the element's definition.
+    #[error("{element}: terminal {terminal} has {got} conductors, {want} expected")]
+    Conductors {
+        /// Element, as `Class.name`.
+        element: String,
+        /// Terminal number, 1-based.
+        terminal: usize,
+        /// Conductors given.
+        got: usize,
+        /// Conductors needed.
+        want: usize,
+    },
+    /// A regulator control names a transformer that does not exist.
+    #[error("RegControl.{regcontrol}: transformer `{transformer}` does not exist (or winding {winding} is out of range)")]
+    UnknownTransformer {
+        /// Control name.
+        regcontrol: String,
+        /// Transformer it names.
+        transformer: String,
+        /// Winding it names.
+        winding: usize,
+    },
+    /// The nodal matrix is singular at a node (floating or isolated).
+    #[error("the nodal admittance matrix is singular at node {node}: it is isolated or floating")]
+    Singular {
+        /// Node, as `bus.phase`.
+        node: String,
+    },
+    /// The power flow did not converge.
+    #[error("power flow did not converge in {iterations} iterations: largest voltage change {change_pu:e} pu at node {node}")]
+    NotConverged {
+        /// Iterations made.
+        iterations: usize,
+        /// Node with the largest change in the last iteration, `bus.phase`.
+        node: String,
+        /// That change, pu of the node's voltage base.
+        change_pu: f64,
+    },
+}
+
+/// One node of the compiled system.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeInfo {
+    /// Bus name, lower case.
+    pub bus: String,
+    /// Node number at the bus (1, 2, 3 phases; 4... neutrals; internal nodes > 1000).
+    pub node: u32,
+    /// Line-to-neutral voltage base, V.
+    pub vbase_v: f64,
+}
+
+/// Element kinds that are stamped into `Y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ElementKind {
+    /// A voltage source.
+    Vsource,
+    /// A line or switch.
+    Line,
+    /// A transformer.
+    Transformer,
+    /// A capacitor.
+    Capacitor,
+}
+
+/// A compiled element: its primitive, and for each conductor the system node (None:
+/// ground or an open conductor).
+#[derive(Debug, Clone)]
+pub struct CompiledElement {
+    /// Kind.
+    pub kind: ElementKind,
+    /// Index into the network's list of that kind.
+    pub index: usize,
+    /// `Class.name`.
+    pub name: String,
+    /// Primitive admittance over the connected conductors, S.
+    pub y: CMat,
+    /// System node of each conductor of `y`.
+    pub nodes: Vec<Option<usize>>,
+    /// Number of conductors of each terminal (in `y`'s order).
+    pub terminal_sizes: Vec<usize>,
+    /// Norton current injected into each conductor (sources only), A.
+    pub injection: Vec<Complex64>,
+}
+
+/// One load branch (a wye phase or a delta leg).
+#[derive(Debug, Clone, Copy)]
+struct LoadBranch {
+    load: usize,
+    hi: Option<usize>,
+    lo: Option<usize>,
+    /// Rated power of the branch, VA (P + jQ).
+    s_va: Complex64,
+    vbase_v: f64,
+    model: LoadModel,
+    vmin: f64,
+    vmax: f64,
+    vlow: f64,
+    /// Admittance stamped into Y for this branch, S.
+    y_stamped: Complex64,
+}
+
+impl LoadBranch {
+    /// Current drawn by the branch at branch voltage `v`, with multiplier `mult`.
+    #[inline]
+    fn current(&self, v: Complex64, mult: f64) -> Complex64 {
+        let s = self.s_va * mult;
+        let vb = self.vbase_v;
+        let yeq = s.conj() / (vb * vb);
+        let vmag = v.norm();
+        match self.model {
+            LoadModel::ConstantZ => yeq * v,
+            LoadModel::ConstantPq => {
+                if vmag <= self.vlow * vb {
+                    yeq * v
+                } else if vmag <= self.vmin * vb {
+                    // Current magnitude interpolated linearly from the rated-impedance
+                    // current at Vlow to the constant-power current at Vmin.
+                    let i_low = yeq * (self.vlow * vb);
+                    let i_min = yeq / (self.vmin * self.vmin) * (self.vmin * vb);
+                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
+                    (i_low + (i_min - i_low) * f) * v / vmag
+                } else if vmag > self.vmax * vb {
+                    yeq / (self.vmax * self.vmax) * v
+                } else {
+                    (s / v).conj()
+                }
+            }
+            LoadModel::ConstantI => {
+                if vmag <= self.vlow * vb {
+                    yeq * v
+                } else if vmag <= self.vmin * vb {
+                    let i_low = yeq * (self.vlow * vb);
+                    let i_min = yeq / self.vmin * (self.vmin * vb);
+                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
+                    (i_low + (i_min - i_low) * f) * v / vmag
+                } else if vmag > self.vmax * vb {
+                    yeq / self.vmax * v
+                } else {
+                    (s / (v / vmag * vb)).conj()
+                }
+            }
+        }
+    }
+}
+
+/// A regulator control bound to its compiled transformer.
+#[derive(Debug, Clone)]
+struct CompiledReg {
+    reg: usize,
+    /// Index into `PowerFlow::elements`.
+    element: usize,
+    /// Index into the network's transformers.
+    transformer: usize,
+    /// Winding, 0-based.
+    winding: usize,
+    /// Conductor (in the element's primitive) of the monitored winding's high side and
+    /// low side.
+    hi: usize,
+    lo: usize,
+}
+
+/// The outcome of [`PowerFlow::solve`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveReport {
+    /// Power-flow iterations over all control iterations.
+    pub iterations: usize,
+    /// Control iterations (solutions followed by a control check).
+    pub control_iterations: usize,
+    /// True when every regulator ended in band (or controls are off).
+    pub controls_settled: bool,
+}
+
+/// A regulator's state after a solution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegulatorState {
+    /// RegControl name.
+    pub name: String,
+    /// Transformer name.
+    pub transformer: String,
+    /// Tap of the controlled winding, pu.
+    pub tap_pu: f64,
+    /// Tap position in steps from 1.0 pu.
+    pub step: i32,
+    /// Compensated voltage on the PT secondary, V.
+    pub v_compensated_v: f64,
+}
+
+/// The compiled network, its factored admittance matrix and its present solution.
+#[derive(Debug, Clone)]
+pub struct PowerFlow {
+    net: Network,
+    nodes: Vec<NodeInfo>,
+    elements: Vec<CompiledElement>,
+    branches: Vec<LoadBranch>,
+    regs: Vec<CompiledReg>,
+    source_current: Vec<Complex64>,
+    sym: Arc<Symbolic>,
+    lu: Lu<Complex64>,
+    scatter: Vec<u32>,
+    triplets: Triplets<Complex64>,
+    /// Present node voltages, V.
+    v: Vec<Complex64>,
+    /// Present load multiplier.
+    load_mult: f64,
+    /// Load multiplier whose admittance is stamped in Y.
+    stamped_mult: f64,
+    tolerance_pu: f64,
+    max_iter: usize,
+    work: Vec<Complex64>,
+    rhs: Vec<Complex64>,
+}
+
+impl PowerFlow {
+    /// Compiles `net`, computes the voltage bases (no-load solution, nearest of
+    /// `VoltageBases`) and factors `Y`. The voltages start at the no-load solution.
+    pub fn new(net: &Network) -> Result<Self, PhasorError> {
+        let net = net.clone();
+        if !net.vsources.iter().any(|v| v.enabled) {
+            return Err(PhasorError::NoSource);
+        }
+        let mut index: HashMap<(String, u32), usize> = HashMap::new();
+        let mut nodes: Vec<NodeInfo> = Vec::new();
+        let mut node_of = |bus: &str, node: u32, nodes: &mut Vec<NodeInfo>| -> Option<usize> {
+            if node == 0 {
+                return None;
+            }
+            let key = (bus.to_string(), node);
+            Some(*index.entry(key).or_insert_with(|| {
+                nodes.push(NodeInfo {
+                    bus: bus.to_string(),
+                    node,
+                    vbase_v: 0.0,
+                });
+                nodes.len() - 1
+            }))
+        };
+        let freq = net.options.base_frequency_hz;
+        let mut elements = Vec::new();
+        let mut source_current = Vec::new();
+        for (i, vs) in net.vsources.iter().enumerate().filter(|(_, v)| v.enabled) {
+            let name = format!("Vsource.{}", vs.name);
+            check_conductors(&name, 1, vs.bus1.nodes.len(), vs.phases)?;
+            check_conductors(&name, 2, vs.bus2.nodes.len(), vs.phases)?;
+            let (y, inj) = yprim::vsource(vs).ok_or_else(|| PhasorError::BadElement {
+                element: name.clone(),
+                reason: "singular source impedance".into(),
+            })?;
+            let mut cn = Vec::new();
+            for t in [&vs.bus1, &vs.bus2] {
+                for &n in &t.nodes {
+                    cn.push(node_of(&t.bus, n, &mut nodes));
+                }
+            }
+            elements.push(CompiledElement {
+                kind: ElementKind::Vsource,
+                index: i,
+                name,
+                y,
+                nodes: cn,
+                terminal_sizes: vec![vs.phases, vs.phases],
+                injection: inj,
+            });
+        }
+        for (i, tr) in net
+            .transformers
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.enabled)
+        {
+            let name = format!("Transformer.{}", tr.name);
+            let y = yprim::transformer(tr).ok_or_else(|| PhasorError::BadElement {
+                element: name.clone(),
+                reason: "zero rating or singular short-circuit impedances".into(),
+            })?;
+            let mut cn = Vec::new();
+            let mut sizes = Vec::new();
+            for (w, wdg) in tr.windings.iter().enumerate() {
+                let want = yprim::winding_conductors(wdg, tr.phases);
+                let nodes_w = pad_nodes(&wdg.terminal.nodes, want);
+                check_conductors(&name, w + 1, nodes_w.len(), want)?;
+                for &n in &nodes_w {
+                    cn.push(node_of(&wdg.terminal.bus, n, &mut nodes));
+                }
+                sizes.push(want);
+            }
+            // Neutral impedances: a wye neutral with Rneut >= 0 reaches its bus node
+            // through Zn from an internal node of its own.
+            let mut y = y;
+            let mut offset = 0;
+            for (w, wdg) in tr.windings.iter().enumerate() {
+                if wdg.conn == Connection::Wye && wdg.rneut_ohm >= 0.0 {
+                    let zn = Complex64::new(wdg.rneut_ohm, wdg.xneut_ohm);
+                    let ncond = offset + tr.phases;
+                    let outer = cn[ncond];
+                    let internal = node_of(
+                        &wdg.terminal.bus,
+                        10_000 + (elements.len() * 8 + w) as u32,
+                        &mut nodes,
+                    );
+                    cn[ncond] = internal;
+                    if zn.norm() > 0.0 {
+                        let mut big = CMat::zeros(y.n() + 1);
+                        for r in 0..y.n() {
+                            for c in 0..y.n() {
+                                big.set(r, c, y.get(r, c));
+                            }
+                        }
+                        yprim::stamp_branch(&mut big, ncond, y.n(), zn.inv());
+                        cn.push(outer);
+                        y = big;
+                    } else {
+                        cn[ncond] = outer;
+                    }
+                }
+                offset += sizes[w];
+            }
+            let extra = y.n() - sizes.iter().sum::<usize>();
+            if extra > 0 {
+                sizes.push(extra);
+            }
+            let inj = vec![Complex64::new(0.0, 0.0); y.n()];
+            elements.push(CompiledElement {
+                kind: ElementKind::Transformer,
+                index: i,
+                name,
+                y,
+                nodes: cn,
+                terminal_sizes: sizes,
+                injection: inj,
+            });
+        }
+        for (i, ln) in net.lines.iter().enumerate().filter(|(_, l)| l.enabled) {
+            if !ln.closed[0] && !ln.closed[1] {
+                continue;
+            }
+            let name = format!("Line.{}", ln.name);
+            check_conductors(&name, 1, ln.bus1.nodes.len(), ln.phases)?;
+            check_conductors(&name, 2, ln.bus2.nodes.len(), ln.phases)?;
+            let y = yprim::line(ln, freq).ok_or_else(|| PhasorError::BadElement {
+                element: name.clone(),
+                reason: "singular or non-finite series impedance".into(),
+            })?;
+            let n = ln.phases;
+            let open: Vec<bool> = (0..2 * n).map(|c| !ln.closed[c / n]).collect();
+            let mut cn = Vec::new();
+            let mut sizes = Vec::new();
+            for (t, term) in [&ln.bus1, &ln.bus2].into_iter().enumerate() {
+                if ln.closed[t] {
+                    for &nd in &term.nodes {
+                        cn.push(node_of(&term.bus, nd, &mut nodes));
+                    }
+                    sizes.push(n);
+                }
+            }
+            let y = if open.iter().any(|&o| o) {
+                yprim::kron_reduce(&y, &open).ok_or_else(|| PhasorError::BadElement {
+                    element: name.clone(),
+                    reason: "open terminal cannot be reduced".into(),
+                })?
+            } else {
+                y
+            };
+            let inj = vec![Complex64::new(0.0, 0.0); y.n()];
+            elements.push(CompiledElement {
+                kind: ElementKind::Line,
+                index: i,
+                name,
+                y,
+                nodes: cn,
+                terminal_sizes: sizes,
+                injection: inj,
+            });
+        }
+        for (i, cap) in net.capacitors.iter().enumerate().filter(|(_, c)| c.enabled) {
+            let name = format!("Capacitor.{}", cap.name);
+            check_conductors(&name, 1, cap.bus1.nodes.len(), cap.phases)?;
+            check_conductors(&name, 2, cap.bus2.nodes.len(), cap.phases)?;
+            let y = yprim::capacitor(cap, freq);
+            let mut cn = Vec::new();
+            for t in [&cap.bus1, &cap.bus2] {
+                for &n in &t.nodes {
+                    cn.push(node_of(&t.bus, n, &mut nodes));
+                }
+            }
+            let inj = vec![Complex64::new(0.0, 0.0); y.n()];
+            elements.push(CompiledElement {
+                kind: ElementKind::Capacitor,
+                index: i,
+                name,
+                y,
+                nodes: cn,
+                terminal_sizes: vec![cap.phases, cap.phases],
+                injection: inj,
+            });
+        }
+        let mut branches = Vec::new();
+        for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
+            let name = format!("Load.{}", ld.name);
+            let ph = ld.phases;
+            let want = match (ld.conn, ph) {
+                (Connection::Wye, _) => ph + 1,
+                (Connection::Delta, 1) => 2,
+                (Connection::Delta, _) => ph,
+            };
+            let nl = pad_nodes(&ld.bus1.nodes, want);
+            check_conductors(&name, 1, nl.len(), want)?;
+            let cn: Vec<Option<usize>> = nl
+                .iter()
+                .map(|&n| node_of(&ld.bus1.bus, n, &mut nodes))
+                .collect();
+            let vb = ld.branch_vbase_v();
+            if vb.is_nan() || vb <= 0.0 {
+                return Err(PhasorError::BadElement {
+                    element: name,
+                    reason: "rated kV must be positive".into(),
+                });
+            }
+            let s = Complex64::new(ld.p_w, ld.q_var) / ph as f64;
+            for p in 0..ph {
+                let (hi, lo) = match (ld.conn, ph) {
+                    (Connection::Wye, _) => (cn[p], cn[ph]),
+                    (Connection::Delta, 1) => (cn[0], cn[1]),
+                    (Connection::Delta, _) => (cn[p], cn[(p + 1) % ph]),
+                };
+                branches.push(LoadBranch {
+                    load: i,
+                    hi,
+                    lo,
+                    s_va: s,
+                    vbase_v: vb,
+                    model: ld.model,
+                    vmin: ld.vminpu,
+                    vmax: ld.vmaxpu,
+                    vlow: ld.vlowpu,
+                    y_stamped: Complex64::new(0.0, 0.0),
+                });
+            }
+        }
+        let mut regs = Vec::new();
+        for (r, rc) in net
+            .reg_controls
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.enabled)
+        {
+            let unknown = || PhasorError::UnknownTransformer {
+                regcontrol: rc.name.clone(),
+                transformer: rc.transformer.clone(),
+                winding: rc.winding,
+            };
+            let ti = net
+                .transformers
+                .iter()
+                .position(|t| t.name == rc.transformer && t.enabled)
+                .ok_or_else(unknown)?;
+            let tr = &net.transformers[ti];
+            if rc.winding == 0 || rc.winding > tr.windings.len() {
+                return Err(unknown());
+            }
+            let w = rc.winding - 1;
+            let e = elements
+                .iter()
+                .position(|e| e.kind == ElementKind::Transformer && e.index == ti)
+                .ok_or_else(unknown)?;
+            let offset: usize = tr.windings[..w]
+                .iter()
+                .map(|wd| yprim::winding_conductors(wd, tr.phases))
+                .sum();
+            let p = rc.pt_phase.clamp(1, tr.phases) - 1;
+            let (hi, lo) = yprim::winding_element_conductors(&tr.windings[w], tr.phases, p);
+            regs.push(CompiledReg {
+                reg: r,
+                element: e,
+                transformer: ti,
+                winding: w,
+                hi: offset + hi,
+                lo: offset + lo,
+            });
+        }
+        let n = nodes.len();
+        let mut src = vec![Complex64::new(0.0, 0.0); n];
+        for e in &elements {
+            for (c, node) in e.nodes.iter().enumerate() {
+                if let Some(k) = node {
+                    src[*k] += e.injection[c];
+                }
+            }
+        }
+        source_current.extend(src);
+        // Symbolic analysis over the full pattern (elements and loads).
+        let mut pattern = Triplets::<Complex64>::new(n);
+        stamp_elements(&mut pattern, &elements);
+        for b in &branches {
+            stamp_pair(&mut pattern, b.hi, b.lo, Complex64::new(1.0, 0.0));
+        }
+        for i in 0..n {
+            pattern.push(i, i, Complex64::new(0.0, 0.0));
+        }
+        let sym = Symbolic::analyse(n, pattern.pattern());
+        // No-load solution for the voltage bases.
+        let mut noload = Triplets::new(n);
+        stamp_elements(&mut noload, &elements);
+        let lu0 = Lu::factor(&sym, &noload).map_err(|e| singular(e, &nodes))?;
+        let mut v0 = source_current.clone();
+        lu0.solve_in_place(&mut v0);
+        assign_bases(&net, &mut nodes, &v0);
+        let load_mult = net.options.load_mult;
+        let tolerance_pu = net.options.tolerance_pu;
+        let max_iter = net.options.max_iter.max(1);
+        let mut pf = PowerFlow {
+            net,
+            nodes,
+            elements,
+            branches,
+            regs,
+            source_current,
+            sym: Arc::clone(&sym),
+            lu: lu0,
+            scatter: Vec::new(),
+            triplets: Triplets::new(n),
+            v: v0,
+            load_mult,
+            stamped_mult: load_mult,
+            tolerance_pu,
+            max_iter,
+            work: vec![Complex64::new(0.0, 0.0); n],
+            rhs: vec![Complex64::new(0.0, 0.0); n],
+        };
+        pf.refactor()?;
+        Ok(pf)
+    }
+
+    /// Re-assembles `Y` from the element primitives and the loads at the present load
+    /// multiplier and refactors it numerically (the symbolic analysis is kept).
+    fn refactor(&mut self) -> Result<(), PhasorError> {
+        let mult = self.load_mult;
+        for b in &mut self.branches {
+            b.y_stamped = (b.s_va * mult).conj() / (b.vbase_v * b.vbase_v);
+        }
+        self.stamped_mult = mult;
+        self.triplets.clear();
+        stamp_elements(&mut self.triplets, &self.elements);
+        for b in &self.branches {
+            stamp_pair(&mut self.triplets, b.hi, b.lo, b.y_stamped);
+        }
+        if self.scatter.len() != self.triplets.entries().len() {
+            self.scatter = self
+                .sym
+                .scatter_map(&self.triplets)
+                .map_err(|e| singular(e, &self.nodes))?;
+        }
+        self.lu
+            .refactor_mapped(&self.triplets, &self.scatter)
+            .map_err(|e| singular(e, &self.nodes))
+    }
+
+    /// Sets the multiplier on every load's rated P and Q (time series). `Y` is not
+    /// refactored: the change enters through the load currents.
+    pub fn set_load_mult(&mut self, mult: f64) {
+        self.load_mult = mult;
+    }
+
+    /// Present load multiplier.
+    pub fn load_mult(&self) -> f64 {
+        self.load_mult
+    }
+
+    /// Sets the convergence tolerance, pu of the node voltage bases.
+    pub fn set_tolerance_pu(&mut self, tol: f64) {
+        self.tolerance_pu = tol;
+    }
+
+    /// Sets the most iterations per solution.
+    pub fn set_max_iterations(&mut self, n: usize) {
+        self.max_iter = n.max(1);
+    }
+
+    /// Solves the power flow from the present voltages, without controls. Returns the
+    /// number of iterations.
+    pub fn solve_power_flow(&mut self) -> Result<usize, PhasorError> {
+        let n = self.nodes.len();
+        let mult = self.load_mult;
+        let mut worst = (0usize, f64::INFINITY);
+        for it in 1..=self.max_iter {
+            self.rhs.copy_from_slice(&self.source_current);
+            for b in &self.branches {
+                let vh = b.hi.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
+                let vl = b.lo.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
+                let vb = vh - vl;
+                let comp = b.current(vb, mult) - b.y_stamped * vb;
+                if let Some(k) = b.hi {
+                    self.rhs[k] -= comp;
+                }
+                if let Some(k) = b.lo {
+                    self.rhs[k] += comp;
+                }
+            }
+            self.lu.solve_with_work(&mut self.rhs, &mut self.work);
+            worst = (0, 0.0);
+            for i in 0..n {
+                let d = (self.rhs[i] - self.v[i]).norm() / self.nodes[i].vbase_v;
+                if d > worst.1 {
+                    worst = (i, d);
+                }
+            }
+            std::mem::swap(&mut self.v, &mut self.rhs);
+            if !worst.1.is_finite() {
+                break;
+            }
+            if worst.1 <= self.tolerance_pu {
+                return Ok(it);
+            }
+        }
+        let node = &self.nodes[worst.0];
+        Err(PhasorError::NotConverged {
+            iterations: self.max_iter,
+            node: format!("{}.{}", node.bus, node.node),
+            change_pu: worst.1,
+        })
+    }
+
+    /// Solves as OpenDSS's snapshot does: power flow, then (unless `ControlMode=OFF`)
+    /// regulator actions in order of their delays, until all are in band or the
+    /// control-iteration limit is reached.
+    pub fn solve(&mut self) -> Result<SolveReport, PhasorError> {
+        if (self.stamped_mult - self.load_mult).abs() > 0.0 {
+            self.refactor()?;
+        }
+        let mut report = SolveReport {
+            iterations: 0,
+            control_iterations: 0,
+            controls_settled: true,
+        };
+        let max_ctrl = self.net.options.max_control_iter.max(1);
+        loop {
+            report.control_iterations += 1;
+            report.iterations += self.solve_power_flow()?;
+            if self.net.options.control_mode == ControlMode::Off || self.regs.is_empty() {
+                return Ok(report);
+            }
+            let actions = self.pending_tap_changes();
+            if actions.is_empty() {
+                return Ok(report);
+            }
+            if report.control_iterations >= max_ctrl {
+                report.controls_settled = false;
+                return Ok(report);
+            }
+            let min_delay = actions.iter().map(|a| a.1).fold(f64::INFINITY, f64::min);
+            let mut changed = false;
+            for &(r, delay, steps) in &actions {
+                if delay <= min_delay + 1e-9 {
+                    changed |= self.change_tap(r, steps)?;
+                }
+            }
+            if !changed {
+                report.controls_settled = false;
+                return Ok(report);
+            }
+        }
+    }
+
+    /// (compiled regulator, delay, tap steps) for every regulator out of band.
+    fn pending_tap_changes(&self) -> Vec<(usize, f64, i32)> {
+        let mut out = Vec::new();
+        for (r, cr) in self.regs.iter().enumerate() {
+            let rc = &self.net.reg_controls[cr.reg];
+            let vc = self.compensated_voltage(cr);
+            let err = rc.vreg_v - vc;
+            if err.abs() <= rc.band_v / 2.0 {
+                continue;
+            }
+            let wdg = &self.net.transformers[cr.transformer].windings[cr.winding];
+            let step = wdg.tap_step_pu();
+            if step <= 0.0 {
+                continue;
+            }
+            let want = (err / rc.vreg_v / step).round() as i32;
+            let want = if want == 0 { err.signum() as i32 } else { want };
+            let lim = rc.max_tap_change.max(1) as i32;
+            out.push((r, rc.delay_s, want.clamp(-lim, lim)));
+        }
+        out
+    }
+
+    /// Applies `steps` tap steps to regulator `r`'s winding within its limits; returns
+    /// false when the tap could not move.
+    fn change_tap(&mut self, r: usize, steps: i32) -> Result<bool, PhasorError> {
+        let cr = self.regs[r].clone();
+        let tr = &mut self.net.transformers[cr.transformer];
+        let wdg = &mut tr.windings[cr.winding];
+        let step = wdg.tap_step_pu();
+        let new = (wdg.tap_pu + steps as f64 * step).clamp(wdg.min_tap_pu, wdg.max_tap_pu);
+        if (new - wdg.tap_pu).abs() < step * 1e-6 {
+            return Ok(false);
+        }
+        wdg.tap_pu = new;
+        let name = format!("Transformer.{}", tr.name);
+        let y = yprim::transformer(tr).ok_or(PhasorError::BadElement {
+            element: name,
+            reason: "singular after tap change".into(),
+        })?;
+        let e = &mut self.elements[cr.element];
+        // Keep any neutral-impedance extension stamped after the windings.
+        if e.y.n() == y.n() {
+            e.y = y;
+        } else {
+            for i in 0..y.n() {
+                for j in 0..y.n() {
+                    let delta = y.get(i, j) - self.elements[cr.element].y.get(i, j);
+                    self.elements[cr.element].y.add(i, j, delta);
+                }
+            }
+        }
+        self.refactor()?;
+        Ok(true)
+    }
+
+    /// Line-drop-compensated voltage of a regulator on its PT secondary, V.
+    fn compensated_voltage(&self, cr: &CompiledReg) -> f64 {
+        let rc = &self.net.reg_controls[cr.reg];
+        let e = &self.elements[cr.element];
+        let vnode = |c: usize| e.nodes[c].map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
+        let vw = vnode(cr.hi) - vnode(cr.lo);
+        // Current into the element at the monitored conductor; the load current leaves.
+        let i_in: Complex64 = (0..e.y.n()).map(|c| e.y.get(cr.hi, c) * vnode(c)).sum();
+        let i_line = -i_in;
+        let vpt = vw / rc.pt_ratio;
+        let z = Complex64::new(rc.r_ldc_v, rc.x_ldc_v);
+        (vpt - z * i_line / rc.ct_primary_a).norm()
+    }
+
+    /// State of every regulator after the last solution.
+    pub fn regulators(&self) -> Vec<RegulatorState> {
+        self.regs
+            .iter()
+            .map(|cr| {
+                let rc = &self.net.reg_controls[cr.reg];
+                let tr = &self.net.transformers[cr.transformer];
+                let w = &tr.windings[cr.winding];
+                let step = w.tap_step_pu();
+                RegulatorState {
+                    name: rc.name.clone(),
+                    transformer: tr.name.clone(),
+                    tap_pu: w.tap_pu,
+                    step: if step > 0.0 {
+                        ((w.tap_pu - 1.0) / step).round() as i32
+                    } else {
+                        0
+                    },
+                    v_compensated_v: self.compensated_voltage(cr),
+                }
+            })
+            .collect()
+    }
+
+    /// The nodes, in system order.
+    pub fn nodes(&self) -> &[NodeInfo] {
+        &self.nodes
+    }
+
+    /// Present node voltages, V, in the order of [`PowerFlow::nodes`].
+    pub fn voltages(&self) -> &[Complex64] {
+        &self.v
+    }
+
+    /// Replaces the present voltages (warm start from a stored state).
+    pub fn set_voltages(&mut self, v: &[Complex64]) {
+        self.v.copy_from_slice(v);
+    }
+
+    /// Index of node `bus.node`, if it exists.
+    pub fn node_index(&self, bus: &str, node: u32) -> Option<usize> {
+        let bus = bus.to_ascii_lowercase();
+        self.nodes
+            .iter()
+            .position(|n| n.bus == bus && n.node == node)
+    }
+
+    /// The network as solved (taps as moved by the controls).
+    pub fn network(&self) -> &Network {
+        &self.net
+    }
+
+    /// Compiled elements (sources, lines, transformers, capacitors).
+    pub fn elements(&self) -> &[CompiledElement] {
+        &self.elements
+    }
+
+    fn node_v(&self, k: Option<usize>) -> Complex64 {
+        k.map_or(Complex64::new(0.0, 0.0), |k| self.v[k])
+    }
+
+    /// Currents into each conductor of a compiled element, A (sources: net of their
+    /// Norton current, i.e. positive when the source absorbs).
+    pub fn element_currents(&self, e: &CompiledElement) -> Vec<Complex64> {
+        let vc: Vec<Complex64> = e.nodes.iter().map(|&k| self.node_v(k)).collect();
+        let mut i = e.y.mul_vec(&vc);
+        for (c, ic) in i.iter_mut().enumerate() {
+            *ic -= e.injection[c];
+        }
+        i
+    }
+
+    /// Complex power into each conductor of a compiled element, VA.
+    pub fn element_powers(&self, e: &CompiledElement) -> Vec<Complex64> {
+        let i = self.element_currents(e);
+        e.nodes
+            .iter()
+            .zip(&i)
+            .map(|(&k, ic)| self.node_v(k) * ic.conj())
+            .collect()
+    }
+
+    /// Total losses of the power-delivery elements (lines, transformers, capacitors),
+    /// VA.
+    pub fn losses(&self) -> Complex64 {
+        self.elements
+            .iter()
+            .filter(|e| e.kind != ElementKind::Vsource)
+            .map(|e| self.element_powers(e).iter().sum::<Complex64>())
+            .sum()
+    }
+
+    /// Losses of lines and transformers only (capacitors excluded), VA.
+    pub fn series_losses(&self) -> Complex64 {
+        self.elements
+            .iter()
+            .filter(|e| matches!(e.kind, ElementKind::Line | ElementKind::Transformer))
+            .map(|e| self.element_powers(e).iter().sum::<Complex64>())
+            .sum()
+    }
+
+    /// Power delivered by each source at its bus1 terminal, per phase, VA.
+    pub fn source_powers(&self) -> Vec<Vec<Complex64>> {
+        self.elements
+            .iter()
+            .filter(|e| e.kind == ElementKind::Vsource)
+            .map(|e| {
+                let s = self.element_powers(e);
+                let n = e.terminal_sizes[0];
+                (0..n)
+                    .map(|p| -(s[p] + s[n + p]))
+                    .collect::<Vec<Complex64>>()
+            })
+            .collect()
+    }
+
+    /// Power drawn by each enabled load at the present voltages, VA, by load index.
+    pub fn load_powers(&self) -> Vec<(usize, Complex64)> {
+        let mut out: Vec<(usize, Complex64)> = Vec::new();
+        for b in &self.branches {
+            let vb = self.node_v(b.hi) - self.node_v(b.lo);
+            let s = vb * b.current(vb, self.load_mult).conj();
+            match out.last_mut() {
+                Some((l, acc)) if *l == b.load => *acc += s,
+                _ => out.push((b.load, s)),
+            }
+        }
+        out
+    }
+
+    /// Total load power, VA.
+    pub fn total_load_power(&self) -> Complex64 {
+        self.load_powers().iter().map(|(_, s)| s).sum()
+    }
+
+    /// Largest nodal current mismatch `|Y V - I(V)|` over the nodes, A, with the loads'
+    /// currents taken at the present voltages (the power-flow residual).
+    pub fn current_mismatch_a(&self) -> f64 {
+        let n = self.nodes.len();
+        let mut r = vec![Complex64::new(0.0, 0.0); n];
+        for e in &self.elements {
+            let i = self.element_currents(e);
+            for (c, &k) in e.nodes.iter().enumerate() {
+                if let Some(k) = k {
+                    r[k] += i[c];
+                }
+            }
+        }
+        for b in &self.branches {
+            let vb = self.node_v(b.hi) - self.node_v(b.lo);
+            let i = b.current(vb, self.load_mult);
+            if let Some(k) = b.hi {
+                r[k] += i;
+            }
+            if let Some(k) = b.lo {
+                r[k] -= i;
+            }
+        }
+        r.iter().map(|c| c.norm()).fold(0.0, f64::max)
+    }
+}
+
+/// Pads a node list to `want` conductors with OpenDSS's defaults (more phases would be
+/// numbered on; the rest, neutrals, go to ground).
+fn pad_nodes(given: &[u32], want: usize) -> Vec<u32> {
+    let mut v = given.to_vec();
+    while v.len() < want {
+        v.push(0);
+    }
+    v
+}
+
+fn check_conductors(
+    element: &str,
+    terminal: usize,
+    got: usize,
+    want: usize,
+) -> Result<(), PhasorError> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(PhasorError::Conductors {
+            element: element.to_string(),
+            terminal,
+            got,
+            want,
+        })
+    }
+}
+
+fn stamp_pair(t: &mut Triplets<Complex64>, a: Option<usize>, b: Option<usize>, y: Complex64) {
+    if let Some(a) = a {
+        t.push(a, a, y);
+    }
+    if let Some(b) = b {
+        t.push(b, b, y);
+    }
+    if let (Some(a), Some(b)) = (a, b) {
+        t.push(a, b, -y);
+        t.push(b, a, -y);
+    }
+}
+
+fn stamp_elements(t: &mut Triplets<Complex64>, elements: &[CompiledElement]) {
+    for e in elements {
+        for (r, nr) in e.nodes.iter().enumerate() {
+            let Some(nr) = nr else { continue };
+            for (c, nc) in e.nodes.iter().enumerate() {
+                let Some(nc) = nc else { continue };
+                t.push(*nr, *nc, e.y.get(r, c));
+            }
+        }
+    }
+}
+
+fn singular(e: SparseError, nodes: &[NodeInfo]) -> PhasorError {
+    match e {
+        SparseError::ZeroPivot { index, .. } => PhasorError::Singular {
+            node: format!("{}.{}", nodes[index].bus, nodes[index].node),
+        },
+        SparseError::NotInPattern { row, .. } | SparseError::NotFinite { row, .. } => {
+            PhasorError::Singular {
+                node: format!("{}.{}", nodes[row].bus, nodes[row].node),
+            }
+        }
+    }
+}
+
+/// Voltage bases as OpenDSS's `CalcVoltageBases`: each bus's no-load line-line voltage
+/// (from its first node) is matched to the nearest of `VoltageBases`; a `SetkVBase`
+/// value wins; with no bases given, the no-load voltage itself is the base.
+fn assign_bases(net: &Network, nodes: &mut [NodeInfo], v0: &[Complex64]) {
+    let mut first: HashMap<String, (u32, f64)> = HashMap::new();
+    for (i, nd) in nodes.iter().enumerate() {
+        if nd.node >= 10_000 {
+            continue;
+        }
+        let e = first
+            .entry(nd.bus.clone())
+            .or_insert((nd.node, v0[i].norm()));
+        if nd.node < e.0 {
+            *e = (nd.node, v0[i].norm());
+        }
+    }
+    let mut base_ll: HashMap<String, f64> = HashMap::new();
+    for (bus, (_, vmag)) in &first {
+        let kv = vmag * 3f64.sqrt() / 1000.0;
+        let chosen = if let Some(&b) = net.bus_kv_base.get(bus) {
+            b
+        } else if net.options.voltage_bases_kv.is_empty() {
+            kv
+        } else {
+            net.options
+                .voltage_bases_kv
+                .iter()
+                .copied()
+                .min_by(|a, b| (a - kv).abs().total_cmp(&(b - kv).abs()))
+                .unwrap_or(kv)
+        };
+        base_ll.insert(bus.clone(), if chosen > 0.0 { chosen } else { 1.0 });
+    }
+    for nd in nodes.iter_mut() {
+        let kv = base_ll.get(&nd.bus).copied().unwrap_or(1.0);
+        nd.vbase_v = kv * 1000.0 / 3f64.sqrt();
+    }
+}
