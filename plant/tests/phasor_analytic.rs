@@ -77,7 +77,8 @@ fn vln() -> f64 {
 fn constant_z_load_is_a_voltage_divider() {
     let mut n = net();
     n.lines.push(line("l1", "src", "a", 0.3e-3, 0.6e-3, 1000.0));
-    n.loads.push(load("z", "a", LoadModel::ConstantZ, 900e3, 300e3));
+    n.loads
+        .push(load("z", "a", LoadModel::ConstantZ, 900e3, 300e3));
     let mut pf = PowerFlow::new(&n).unwrap();
     pf.solve().unwrap();
     let zl = Complex64::new(0.3, 0.6);
@@ -100,7 +101,8 @@ fn constant_z_load_is_a_voltage_divider() {
 fn constant_pq_load_draws_its_rating_and_power_balances() {
     let mut n = net();
     n.lines.push(line("l1", "src", "a", 0.1e-3, 0.2e-3, 1000.0));
-    n.loads.push(load("pq", "a", LoadModel::ConstantPq, 1.5e6, 0.6e6));
+    n.loads
+        .push(load("pq", "a", LoadModel::ConstantPq, 1.5e6, 0.6e6));
     let mut pf = PowerFlow::new(&n).unwrap();
     pf.solve().unwrap();
     let s = pf.total_load_power();
@@ -123,7 +125,8 @@ fn constant_pq_load_draws_its_rating_and_power_balances() {
 fn constant_current_load_keeps_its_current() {
     let mut n = net();
     n.lines.push(line("l1", "src", "a", 0.1e-3, 0.3e-3, 1000.0));
-    n.loads.push(load("i", "a", LoadModel::ConstantI, 1.2e6, 0.5e6));
+    n.loads
+        .push(load("i", "a", LoadModel::ConstantI, 1.2e6, 0.5e6));
     let mut pf = PowerFlow::new(&n).unwrap();
     pf.solve().unwrap();
     let k = pf.node_index("a", 1).unwrap();
@@ -143,7 +146,8 @@ fn constant_current_load_keeps_its_current() {
 fn constant_pq_load_below_vmin_becomes_impedance() {
     let mut n = net();
     n.lines.push(line("l1", "src", "a", 0.0, 4e-3, 1000.0));
-    n.loads.push(load("pq", "a", LoadModel::ConstantPq, 2.0e6, 0.0));
+    n.loads
+        .push(load("pq", "a", LoadModel::ConstantPq, 2.0e6, 0.0));
     n.loads[0].vminpu = 0.99;
     let mut pf = PowerFlow::new(&n).unwrap();
     pf.solve().unwrap();
@@ -190,7 +194,8 @@ fn xfmr(conn1: Connection, conn2: Connection, bus2: &str) -> Transformer {
     }
 }
 
-/// Delta-wye at no load: the secondary is the rated voltage shifted by 30 degrees.
+/// Delta-wye at no load: the secondary is the rated voltage, lagging by 30 degrees (ANSI,
+/// as OpenDSS connects a high-voltage delta).
 #[test]
 fn delta_wye_shifts_by_thirty_degrees() {
     let mut n = net();
@@ -203,8 +208,12 @@ fn delta_wye_shifts_by_thirty_degrees() {
     let v = pf.voltages()[k];
     let vln_lv = 480.0 / 3f64.sqrt();
     assert!((v.norm() - vln_lv).abs() / vln_lv < 1e-9, "{}", v.norm());
-    // Winding 1 of phase a joins conductors 1-2: Vab leads Va by 30 degrees.
-    assert!((v.arg() - PI / 6.0).abs() < 1e-9, "angle {}", v.arg().to_degrees());
+    // Phase a's delta winding joins conductors 1 and 3: Vac lags Va by 30 degrees.
+    assert!(
+        (v.arg() + PI / 6.0).abs() < 1e-9,
+        "angle {}",
+        v.arg().to_degrees()
+    );
     let base = pf.nodes()[k].vbase_v;
     assert!((base - vln_lv).abs() < 1e-9);
 }
@@ -213,7 +222,8 @@ fn delta_wye_shifts_by_thirty_degrees() {
 #[test]
 fn transformer_short_circuit_impedance() {
     let mut n = net();
-    n.transformers.push(xfmr(Connection::Wye, Connection::Wye, "lv"));
+    n.transformers
+        .push(xfmr(Connection::Wye, Connection::Wye, "lv"));
     // A 1 micro-ohm line from the secondary to ground stands in for a bolted fault.
     let mut short = line("sc", "lv", "gnd", 1e-9, 0.0, 1.0);
     short.bus2 = Terminal::new("gnd", vec![0, 0, 0]);

@@ -336,41 +336,6 @@ impl PowerFlow {
                 }
                 sizes.push(want);
             }
-            // Neutral impedances: a wye neutral with Rneut >= 0 reaches its bus node
-            // through Zn from an internal node of its own.
-            let mut y = y;
-            let mut offset = 0;
-            for (w, wdg) in tr.windings.iter().enumerate() {
-                if wdg.conn == Connection::Wye && wdg.rneut_ohm >= 0.0 {
-                    let zn = Complex64::new(wdg.rneut_ohm, wdg.xneut_ohm);
-                    let ncond = offset + tr.phases;
-                    let outer = cn[ncond];
-                    let internal = node_of(
-                        &wdg.terminal.bus,
-                        10_000 + (elements.len() * 8 + w) as u32,
-                        &mut nodes,
-                    );
-                    cn[ncond] = internal;
-                    if zn.norm() > 0.0 {
-                        let mut big = CMat::zeros(y.n() + 1);
-                        for r in 0..y.n() {
-                            for c in 0..y.n() {
-                                big.set(r, c, y.get(r, c));
-                            }
-                        }
-                        yprim::stamp_branch(&mut big, ncond, y.n(), zn.inv());
-                        cn.push(outer);
-                        y = big;
-                    } else {
-                        cn[ncond] = outer;
-                    }
-                }
-                offset += sizes[w];
-            }
-            let extra = y.n() - sizes.iter().sum::<usize>();
-            if extra > 0 {
-                sizes.push(extra);
-            }
             let inj = vec![Complex64::new(0.0, 0.0); y.n()];
             elements.push(CompiledElement {
                 kind: ElementKind::Transformer,
@@ -520,7 +485,8 @@ impl PowerFlow {
                 .map(|wd| yprim::winding_conductors(wd, tr.phases))
                 .sum();
             let p = rc.pt_phase.clamp(1, tr.phases) - 1;
-            let (hi, lo) = yprim::winding_element_conductors(&tr.windings[w], tr.phases, p);
+            let dir = yprim::delta_direction(tr);
+            let (hi, lo) = yprim::winding_element_conductors(&tr.windings[w], tr.phases, p, dir);
             regs.push(CompiledReg {
                 reg: r,
                 element: e,
@@ -753,18 +719,7 @@ impl PowerFlow {
             element: name,
             reason: "singular after tap change".into(),
         })?;
-        let e = &mut self.elements[cr.element];
-        // Keep any neutral-impedance extension stamped after the windings.
-        if e.y.n() == y.n() {
-            e.y = y;
-        } else {
-            for i in 0..y.n() {
-                for j in 0..y.n() {
-                    let delta = y.get(i, j) - self.elements[cr.element].y.get(i, j);
-                    self.elements[cr.element].y.add(i, j, delta);
-                }
-            }
-        }
+        self.elements[cr.element].y = y;
         self.refactor()?;
         Ok(true)
     }

@@ -53,13 +53,36 @@ pub fn winding_voltage_v(w: &Winding, phases: usize) -> f64 {
     }
 }
 
+/// Direction in which delta windings join phases: +1 joins phase k to k+1, -1 joins
+/// phase k to k-1. As OpenDSS (ANSI, "lag"): the low-voltage side lags the high-voltage
+/// side by 30 degrees whichever side is delta, so +1 when windings 1 and 2 are alike or
+/// the higher-voltage one is wye, -1 when the higher-voltage one is delta.
+pub fn delta_direction(t: &Transformer) -> isize {
+    match (t.windings.first(), t.windings.get(1)) {
+        (Some(a), Some(b)) if a.conn != b.conn => {
+            let hv = if a.kv >= b.kv { a } else { b };
+            if hv.conn == Connection::Delta {
+                -1
+            } else {
+                1
+            }
+        }
+        _ => 1,
+    }
+}
+
 /// (high, low) conductor of phase `p`'s winding element, relative to the winding's first
-/// conductor.
-pub fn winding_element_conductors(w: &Winding, phases: usize, p: usize) -> (usize, usize) {
+/// conductor; `dir` from [`delta_direction`].
+pub fn winding_element_conductors(
+    w: &Winding,
+    phases: usize,
+    p: usize,
+    dir: isize,
+) -> (usize, usize) {
     match w.conn {
+        _ if phases == 1 => (0, 1),
         Connection::Wye => (p, phases),
-        Connection::Delta if phases == 1 => (0, 1),
-        Connection::Delta => (p, (p + 1) % phases),
+        Connection::Delta => (p, (p as isize + dir).rem_euclid(phases as isize) as usize),
     }
 }
 
@@ -95,12 +118,8 @@ pub fn transformer(t: &Transformer) -> Option<CMat> {
         return None;
     }
     let s_base = t.windings[0].kva * 1000.0 / ph as f64;
-    // Winding resistances converted from their own kVA base to winding 1's.
-    let r: Vec<f64> = t
-        .windings
-        .iter()
-        .map(|w| w.r_pct / 100.0 * s_base / (w.kva * 1000.0 / ph as f64))
-        .collect();
+    // As in OpenDSS, every winding's %R is taken on winding 1's kVA.
+    let r: Vec<f64> = t.windings.iter().map(|w| w.r_pct / 100.0).collect();
     let mut k = 0;
     let mut x = vec![vec![0.0; nw]; nw];
     for i in 0..nw {
@@ -158,13 +177,14 @@ pub fn transformer(t: &Transformer) -> Option<CMat> {
         })
         .collect();
     let total: usize = counts.iter().sum();
+    let dir = delta_direction(t);
     let mut y = CMat::zeros(total);
     for p in 0..ph {
         for wi in 0..nw {
-            let (hi, lo) = winding_element_conductors(&t.windings[wi], ph, p);
+            let (hi, lo) = winding_element_conductors(&t.windings[wi], ph, p, dir);
             let (hi, lo) = (offsets[wi] + hi, offsets[wi] + lo);
             for wj in 0..nw {
-                let (hj, lj) = winding_element_conductors(&t.windings[wj], ph, p);
+                let (hj, lj) = winding_element_conductors(&t.windings[wj], ph, p, dir);
                 let (hj, lj) = (offsets[wj] + hj, offsets[wj] + lj);
                 let val = yw.get(wi, wj) * (s_base / (v[wi] * v[wj]));
                 y.add(hi, hj, val);
@@ -174,11 +194,33 @@ pub fn transformer(t: &Transformer) -> Option<CMat> {
             }
         }
     }
+    // OpenDSS's anti-floating admittance: a susceptance of -ppm * S_phase / V_w^2 / 2
+    // on both ends of every winding element, and once more on an ungrounded-by-impedance
+    // wye neutral, so that a floating winding still has a reference.
     if t.ppm_antifloat != 0.0 {
-        let f = 1.0 + t.ppm_antifloat * 1e-6;
-        for i in 0..total {
-            let d = y.get(i, i);
-            y.set(i, i, Complex64::new(d.re, d.im * f));
+        for (wi, w) in t.windings.iter().enumerate() {
+            let vw = winding_voltage_v(w, ph);
+            let b = Complex64::new(0.0, -t.ppm_antifloat * 1e-6 * s_base / (vw * vw) / 2.0);
+            for p in 0..ph {
+                let (hi, lo) = winding_element_conductors(w, ph, p, dir);
+                y.add(offsets[wi] + hi, offsets[wi] + hi, b);
+                y.add(offsets[wi] + lo, offsets[wi] + lo, b);
+            }
+            if w.conn == Connection::Wye && w.rneut_ohm < 0.0 {
+                y.add(offsets[wi] + ph, offsets[wi] + ph, b);
+            }
+        }
+    }
+    // Neutral impedance to ground (Rneut >= 0) on a wye winding's neutral conductor.
+    for (wi, w) in t.windings.iter().enumerate() {
+        if w.conn == Connection::Wye && w.rneut_ohm >= 0.0 {
+            let zn = Complex64::new(w.rneut_ohm, w.xneut_ohm);
+            let yn = if zn.norm() == 0.0 {
+                Complex64::new(1e6, 0.0)
+            } else {
+                zn.inv()
+            };
+            y.add(offsets[wi] + ph, offsets[wi] + ph, yn);
         }
     }
     y.is_finite().then_some(y)

@@ -1,0 +1,175 @@
+//! Command-line arguments: the raw clap structs, and the checked configuration the
+//! commands run on. Everything that can be checked before work starts is checked here.
+
+use anyhow::{bail, Result};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Raw arguments as clap parses them.
+#[derive(Debug, Parser)]
+#[command(name = "gfems", version, about = "Energy management for islanded, battery-formed microgrids", long_about = None)]
+pub struct RawArgs {
+    #[command(subcommand)]
+    pub command: RawCommand,
+}
+
+/// Raw subcommands.
+#[derive(Debug, Subcommand)]
+pub enum RawCommand {
+    /// Solve an OpenDSS script's circuit as OpenDSS's snapshot would and report it.
+    Powerflow {
+        /// The master .dss file (Redirect/Compile paths are relative to it).
+        master: PathBuf,
+        /// Write node voltages here: bus,phase,vmag_pu,vang_deg.
+        #[arg(long)]
+        voltages: Option<PathBuf>,
+        /// Override the convergence tolerance, pu (default: the script's, else 1e-4).
+        #[arg(long)]
+        tolerance_pu: Option<f64>,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: RawBench,
+    },
+}
+
+/// Raw benchmark subcommands.
+#[derive(Debug, Subcommand)]
+pub enum RawBench {
+    /// Snapshot solves and a quasi-static time series on a feeder, taps fixed.
+    Powerflow {
+        /// The master .dss file.
+        master: PathBuf,
+        /// Time-series steps (1 s each; 43,200 = 12 h).
+        #[arg(long, default_value_t = 43_200)]
+        steps: usize,
+        /// Snapshot solves from the no-load start.
+        #[arg(long, default_value_t = 200)]
+        snapshots: usize,
+        /// Convergence tolerance, pu (OpenDSS's default is 1e-4).
+        #[arg(long, default_value_t = 1e-4)]
+        tolerance_pu: f64,
+        /// Print the result as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Parses the process arguments (exits with code 2 on a usage error).
+pub fn parse() -> RawArgs {
+    RawArgs::parse()
+}
+
+/// A checked configuration.
+#[derive(Debug)]
+pub enum Config {
+    /// `gfems powerflow`.
+    Powerflow(PowerflowConfig),
+    /// `gfems bench powerflow`.
+    BenchPowerflow(BenchPowerflowConfig),
+}
+
+/// Checked `powerflow` arguments.
+#[derive(Debug)]
+pub struct PowerflowConfig {
+    /// Master file; exists.
+    pub master: PathBuf,
+    /// Output CSV path; its directory exists.
+    pub voltages: Option<PathBuf>,
+    /// Tolerance override, pu; positive and finite.
+    pub tolerance_pu: Option<f64>,
+}
+
+/// Checked `bench powerflow` arguments.
+#[derive(Debug)]
+pub struct BenchPowerflowConfig {
+    /// Master file; exists.
+    pub master: PathBuf,
+    /// Time-series steps, at least 1.
+    pub steps: usize,
+    /// Snapshot repetitions, at least 1.
+    pub snapshots: usize,
+    /// Tolerance, pu; positive and finite.
+    pub tolerance_pu: f64,
+    /// JSON output.
+    pub json: bool,
+}
+
+fn check_input(path: &std::path::Path) -> Result<()> {
+    if !path.is_file() {
+        bail!("input file {} does not exist", path.display());
+    }
+    Ok(())
+}
+
+fn check_output(path: &std::path::Path) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        bail!(
+            "output directory {} of {} does not exist",
+            dir.display(),
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+fn check_tolerance(t: f64) -> Result<()> {
+    if !(t.is_finite() && t > 0.0 && t < 0.1) {
+        bail!("--tolerance-pu must be in (0, 0.1), got {t}");
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Checks raw arguments.
+    pub fn from_raw(raw: RawArgs) -> Result<Self> {
+        Ok(match raw.command {
+            RawCommand::Powerflow {
+                master,
+                voltages,
+                tolerance_pu,
+            } => {
+                check_input(&master)?;
+                if let Some(v) = &voltages {
+                    check_output(v)?;
+                }
+                if let Some(t) = tolerance_pu {
+                    check_tolerance(t)?;
+                }
+                Config::Powerflow(PowerflowConfig {
+                    master,
+                    voltages,
+                    tolerance_pu,
+                })
+            }
+            RawCommand::Bench {
+                what:
+                    RawBench::Powerflow {
+                        master,
+                        steps,
+                        snapshots,
+                        tolerance_pu,
+                        json,
+                    },
+            } => {
+                check_input(&master)?;
+                check_tolerance(tolerance_pu)?;
+                if steps == 0 || snapshots == 0 {
+                    bail!("--steps and --snapshots must be at least 1");
+                }
+                Config::BenchPowerflow(BenchPowerflowConfig {
+                    master,
+                    steps,
+                    snapshots,
+                    tolerance_pu,
+                    json,
+                })
+            }
+        })
+    }
+}

@@ -1,0 +1,209 @@
+//! The subcommands, run on a checked [`Config`].
+
+use crate::cli::{BenchPowerflowConfig, Config, PowerflowConfig};
+use anyhow::{Context, Result};
+use num_complex::Complex64;
+use plant::network::ControlMode;
+use plant::phasor::PowerFlow;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+/// Runs one command.
+pub fn run(config: Config) -> Result<()> {
+    match config {
+        Config::Powerflow(c) => powerflow(&c),
+        Config::BenchPowerflow(c) => bench_powerflow(&c),
+    }
+}
+
+fn load_script(master: &Path) -> Result<plant::dss::DssScript> {
+    let script = plant::dss::read_file(master)
+        .with_context(|| format!("reading OpenDSS script {}", master.display()))?;
+    for w in &script.warnings {
+        eprintln!("gfems: warning: {w}");
+    }
+    Ok(script)
+}
+
+fn powerflow(c: &PowerflowConfig) -> Result<()> {
+    let script = load_script(&c.master)?;
+    let mut pf = PowerFlow::new(&script.network)
+        .with_context(|| format!("compiling the circuit of {}", c.master.display()))?;
+    if let Some(t) = c.tolerance_pu {
+        pf.set_tolerance_pu(t);
+    }
+    let report = pf
+        .solve()
+        .with_context(|| format!("solving {}", c.master.display()))?;
+    if let Some(path) = &c.voltages {
+        write_voltages(&pf, path)?;
+    }
+    let net = pf.network();
+    println!("circuit {}", net.name);
+    println!(
+        "converged: {} power-flow iterations in {} control iterations (control mode {:?}{})",
+        report.iterations,
+        report.control_iterations,
+        net.options.control_mode,
+        if report.controls_settled || net.options.control_mode == ControlMode::Off {
+            ""
+        } else {
+            ", CONTROLS NOT SETTLED: control-iteration limit reached"
+        }
+    );
+    let losses = pf.losses();
+    println!(
+        "losses: {:.3} kW, {:.3} kvar (lines and transformers: {:.3} kW, {:.3} kvar)",
+        losses.re / 1e3,
+        losses.im / 1e3,
+        pf.series_losses().re / 1e3,
+        pf.series_losses().im / 1e3
+    );
+    for (s, phases) in net
+        .vsources
+        .iter()
+        .filter(|v| v.enabled)
+        .zip(pf.source_powers())
+    {
+        let total: Complex64 = phases.iter().sum();
+        let per: Vec<String> = phases
+            .iter()
+            .enumerate()
+            .map(|(k, p)| format!("{}: {:.2} kW {:.2} kvar", k + 1, p.re / 1e3, p.im / 1e3))
+            .collect();
+        println!(
+            "source {}: {:.2} kW, {:.2} kvar; per phase {}",
+            s.name,
+            total.re / 1e3,
+            total.im / 1e3,
+            per.join(", ")
+        );
+    }
+    let load = pf.total_load_power();
+    println!("load: {:.2} kW, {:.2} kvar", load.re / 1e3, load.im / 1e3);
+    if let Some(((lo_n, lo), (hi_n, hi))) = voltage_extremes(&pf) {
+        println!(
+            "voltage: min {:.5} pu at {}, max {:.5} pu at {}",
+            lo, lo_n, hi, hi_n
+        );
+    }
+    for r in pf.regulators() {
+        println!(
+            "regulator {} ({}): tap {:.5} pu (step {:+}), compensated {:.2} V",
+            r.name, r.transformer, r.tap_pu, r.step, r.v_compensated_v
+        );
+    }
+    Ok(())
+}
+
+/// Phase nodes (1..=3) and their pu magnitudes.
+fn phase_nodes(pf: &PowerFlow) -> impl Iterator<Item = (String, u32, f64, f64)> + '_ {
+    pf.nodes()
+        .iter()
+        .zip(pf.voltages())
+        .filter(|(n, _)| n.node < 10_000)
+        .map(|(n, v)| (n.bus.clone(), n.node, v.norm() / n.vbase_v, v.arg()))
+}
+
+type Extreme = (String, f64);
+
+fn voltage_extremes(pf: &PowerFlow) -> Option<(Extreme, Extreme)> {
+    let mut lo: Option<Extreme> = None;
+    let mut hi: Option<Extreme> = None;
+    for (bus, node, vpu, _) in phase_nodes(pf).filter(|n| n.1 <= 3) {
+        let name = format!("{bus}.{node}");
+        if lo.as_ref().is_none_or(|l| vpu < l.1) {
+            lo = Some((name.clone(), vpu));
+        }
+        if hi.as_ref().is_none_or(|h| vpu > h.1) {
+            hi = Some((name, vpu));
+        }
+    }
+    Some((lo?, hi?))
+}
+
+/// Writes `bus,phase,vmag_pu,vang_deg`, sorted by bus name then node, atomically
+/// (a temporary file in the same directory, renamed into place).
+fn write_voltages(pf: &PowerFlow, path: &Path) -> Result<()> {
+    let mut rows: Vec<(String, u32, f64, f64)> = phase_nodes(pf).collect();
+    rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.cmp(&b.1)));
+    let tmp = path.with_extension("csv.partial");
+    {
+        let f = std::fs::File::create(&tmp)
+            .with_context(|| format!("creating {}", tmp.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        writeln!(w, "bus,phase,vmag_pu,vang_deg")?;
+        for (bus, node, vpu, ang) in rows {
+            writeln!(w, "{bus},{node},{vpu:.6},{:.4}", ang.to_degrees())?;
+        }
+        w.flush()?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Load multiplier of time-series step `k` of `n`: a slow daily swing with a faster
+/// ripple, 0.45..1.05. `bench/opendss_qsts.py` uses the same formula.
+pub fn bench_multiplier(k: usize, n: usize) -> f64 {
+    let x = k as f64 / n as f64;
+    0.75 + 0.25 * (2.0 * std::f64::consts::PI * x).sin()
+        + 0.05 * (2.0 * std::f64::consts::PI * 60.0 * x).sin()
+}
+
+fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
+    let script = load_script(&c.master)?;
+    let mut net = script.network.clone();
+    net.options.control_mode = ControlMode::Off;
+    let mut pf = PowerFlow::new(&net).context("compiling the circuit")?;
+    pf.set_tolerance_pu(c.tolerance_pu);
+    let start_v = pf.voltages().to_vec();
+    // Snapshot: from the no-load start each time.
+    let t0 = Instant::now();
+    let mut snap_iters = 0;
+    for _ in 0..c.snapshots {
+        pf.set_voltages(&start_v);
+        snap_iters += pf.solve_power_flow().context("snapshot solve")?;
+    }
+    let snap_s = t0.elapsed().as_secs_f64() / c.snapshots as f64;
+    // Time series: warm start, multiplier changing every step.
+    let t1 = Instant::now();
+    let mut ts_iters = 0;
+    for k in 0..c.steps {
+        pf.set_load_mult(bench_multiplier(k, c.steps));
+        ts_iters += pf
+            .solve_power_flow()
+            .with_context(|| format!("time-series step {k}"))?;
+    }
+    let ts_s = t1.elapsed().as_secs_f64();
+    let rate = c.steps as f64 / ts_s;
+    if c.json {
+        println!(
+            "{{\"tool\":\"gfems\",\"nodes\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
+            pf.nodes().len(),
+            snap_s * 1e6,
+            snap_iters as f64 / c.snapshots as f64,
+            c.steps,
+            ts_s,
+            rate,
+            ts_iters as f64 / c.steps as f64,
+            c.tolerance_pu
+        );
+    } else {
+        println!("nodes: {}", pf.nodes().len());
+        println!(
+            "snapshot from no-load start: {:.2} us ({:.1} iterations)",
+            snap_s * 1e6,
+            snap_iters as f64 / c.snapshots as f64
+        );
+        println!(
+            "time series: {} steps in {:.3} s = {:.0} solves/s ({:.2} iterations per step, tolerance {} pu)",
+            c.steps,
+            ts_s,
+            rate,
+            ts_iters as f64 / c.steps as f64,
+            c.tolerance_pu
+        );
+    }
+    Ok(())
+}
