@@ -52,9 +52,6 @@
 //! assert!((net.loads[0].q_var - 100e3 * (1.0f64 / 0.95 / 0.95 - 1.0).sqrt()).abs() < 1e-6);
 //! ```
 
-// Errors carry file, line and the offending text; they are returned once per read.
-#![allow(clippy::result_large_err)]
-
 mod elements;
 mod lex;
 mod reader;
@@ -194,9 +191,9 @@ pub enum DssError {
         /// Element, as `Class.name` (or the command).
         element: String,
         /// Property (canonical lower-case name).
-        property: String,
-        /// The value as written.
-        value: String,
+        property: &'static str,
+        /// The value as written (shortened if long).
+        value: Box<str>,
         /// What is wrong with it.
         reason: String,
     },
@@ -210,9 +207,9 @@ pub enum DssError {
         /// Element, as `Class.name`.
         element: String,
         /// Property (bus1, bus2, bus, buses).
-        property: String,
+        property: &'static str,
         /// The specification as written.
-        spec: String,
+        spec: Box<str>,
         /// What is wrong with it.
         reason: String,
     },

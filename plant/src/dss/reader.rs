@@ -605,8 +605,8 @@ impl Reader {
                 file: loc.file.clone(),
                 line: loc.line,
                 element: element.clone(),
-                property: prop.to_string(),
-                value: excerpt(&tok.value),
+                property: prop,
+                value: excerpt(&tok.value).into(),
                 reason,
             };
             match prop {
@@ -653,8 +653,8 @@ impl Reader {
                         file: loc.file.clone(),
                         line: loc.line,
                         element: element.clone(),
-                        property: prop.to_string(),
-                        spec: excerpt(&tok.value),
+                        property: prop,
+                        spec: excerpt(&tok.value).into(),
                         reason: r,
                     },
                     elements::PropErr::Unsupported(w) => DssError::Unsupported {
@@ -761,13 +761,13 @@ impl Reader {
         Ok(())
     }
 
-    fn set_option(&mut self, opt: &str, tok: &Token, loc: &Loc) -> Result<(), DssError> {
+    fn set_option(&mut self, opt: &'static str, tok: &Token, loc: &Loc) -> Result<(), DssError> {
         let bad = |reason: &str| DssError::BadValue {
             file: loc.file.clone(),
             line: loc.line,
             element: "Set".into(),
-            property: opt.to_string(),
-            value: excerpt(&tok.value),
+            property: opt,
+            value: excerpt(&tok.value).into(),
             reason: reason.to_string(),
         };
         let unsupported = |what: String| DssError::Unsupported {
@@ -894,8 +894,8 @@ impl Reader {
                 file: loc.file.clone(),
                 line: loc.line,
                 element: "SetkVBase".into(),
-                property: P[pi].to_string(),
-                value: excerpt(&tok.value),
+                property: P[pi],
+                value: excerpt(&tok.value).into(),
                 reason,
             };
             match pi {
@@ -939,8 +939,8 @@ impl Reader {
                 file: loc.file.clone(),
                 line: loc.line,
                 element: cmd.into(),
-                property: P[pi].into(),
-                value: excerpt(&tok.value),
+                property: P[pi],
+                value: excerpt(&tok.value).into(),
                 reason: r,
             });
             match pi {
@@ -967,8 +967,8 @@ impl Reader {
                         file: loc.file.clone(),
                         line: loc.line,
                         element: element.clone(),
-                        property: "terminal".into(),
-                        value: terminal.to_string(),
+                        property: "terminal",
+                        value: terminal.to_string().into(),
                         reason: "a line has terminals 1 and 2".into(),
                     });
                 }
@@ -999,13 +999,13 @@ impl Reader {
             if toks.len() < 3 {
                 return Err(Self::syntax(&cl, &sl.text, "expected: bus, x, y"));
             }
-            let coord = |t: &Token, what: &str| {
+            let coord = |t: &Token, what: &'static str| {
                 lex::num(&t.value).map_err(|r| DssError::BadValue {
                     file: cl.file.clone(),
                     line: cl.line,
                     element: format!("bus {}", lower(&toks[0].value)),
-                    property: what.into(),
-                    value: excerpt(&t.value),
+                    property: what,
+                    value: excerpt(&t.value).into(),
                     reason: r,
                 })
             };
