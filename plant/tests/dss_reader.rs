@@ -810,6 +810,80 @@ fn ignored_classes_and_options_warn() {
     assert_eq!(s.network.loads.len(), 1);
 }
 
+/// The style of the IEEE 13-node master: RPN values, `~` lines with several windings,
+/// `units=` on the line code after its matrices, delta loads, a switch without units.
+#[test]
+fn ieee13_style_script() {
+    let s = read(
+        "Clear\n\
+         Set DefaultBaseFrequency=60\n\
+         new circuit.IEEE13Nodeckt\n\
+         ~ basekv=115 pu=1.0001 phases=3 bus1=SourceBus\n\
+         ~ Angle=30\n\
+         ~ MVAsc3=20000 MVASC1=21000    ! stiffen the source to approximate inf source\n\
+         New Transformer.Sub Phases=3 Windings=2   XHL=(8 1000 /)\n\
+         ~ wdg=1 bus=SourceBus   conn=delta  kv=115  kva=5000   %r=(.5 1000 /)  XHT=4\n\
+         ~ wdg=2 bus=650         conn=wye    kv=4.16  kva=5000   %r=(.5 1000 /)  XLT=4\n\
+         New Transformer.Reg1 phases=1 XHL=0.01 kVAs=[1666 1666]\n\
+         ~ Buses=[650.1 RG60.1] kVs=[2.4  2.4] %LoadLoss=0.01\n\
+         new regcontrol.Reg1  transformer=Reg1 winding=2  vreg=122  band=2  ptratio=20 ctprim=700  R=3   X=9\n\
+         New linecode.mtx601 nphases=3 BaseFreq=60\n\
+         ~ rmatrix = (0.3465 | 0.1560 0.3375 | 0.1580 0.1535 0.3414 )\n\
+         ~ xmatrix = (1.0179 | 0.5017 1.0478 | 0.4236 0.3849 1.0348 )\n\
+         ~ units=mi\n\
+         New Load.671 Bus1=671.1.2.3  Phases=3 Conn=Delta Model=1 kV=4.16   kW=1155 kvar=660\n\
+         New Load.634a Bus1=634.1     Phases=1 Conn=Wye   Model=1 kV=0.277  kW=160   kvar=110\n\
+         New Capacitor.Cap1 Bus1=675 phases=3 kVAR=600 kV=4.16\n\
+         New Line.650632    Phases=3 Bus1=RG60.1.2.3 Bus2=632.1.2.3  LineCode=mtx601 Length=2000 units=ft\n\
+         New Line.671692    Phases=3 Bus1=671   Bus2=692   Switch=y  r1=1e-4 r0=1e-4 x1=0.000 x0=0.000 c1=0.000 c0=0.000\n\
+         Set Voltagebases=[115, 4.16, .48]\n\
+         calcv\n\
+         Transformer.Reg1.Taps=[1.0 1.0625]\n\
+         Set Controlmode=OFF\n\
+         Solve\n\
+         Show Voltages LN Nodes\n",
+    )
+    .unwrap();
+    let n = &s.network;
+    assert_eq!(n.name, "ieee13nodeckt");
+    let v = &n.vsources[0];
+    assert_eq!(
+        (v.base_kv, v.pu, v.bus1.bus.as_str()),
+        (115.0, 1.0001, "sourcebus")
+    );
+    assert!(close(v.z1_ohm.norm(), 115.0 * 115.0 / 20000.0, 1e-12));
+    let sub = n.transformer("sub").unwrap();
+    assert!(close(sub.xsc_pct[0], 0.008, 1e-12));
+    assert!(close(sub.windings[0].r_pct, 0.0005, 1e-12));
+    assert_eq!(sub.windings[0].terminal.nodes, vec![1, 2, 3]);
+    assert_eq!(sub.windings[1].terminal.nodes, vec![1, 2, 3, 0]);
+    let reg = n.transformer("reg1").unwrap();
+    assert_eq!(
+        (
+            reg.windings[1].terminal.bus.as_str(),
+            reg.windings[1].tap_pu
+        ),
+        ("rg60", 1.0625)
+    );
+    assert_eq!(
+        (reg.windings[0].r_pct, reg.windings[1].kva),
+        (0.005, 1666.0)
+    );
+    let l = &n.lines[0];
+    assert!(close(l.length_m, 609.6, 1e-12));
+    assert!(close(l.r_ohm_per_m.get(0, 0), 0.3465 / 1609.344, 1e-12));
+    assert!(close(l.x_ohm_per_m.get(2, 1), 0.3849 / 1609.344, 1e-12));
+    assert!(n.lines[1].is_switch && close(n.lines[1].r_ohm_per_m.get(0, 0), 1e-4, 1e-12));
+    assert_eq!(n.loads[0].bus1.nodes, vec![1, 2, 3]);
+    assert_eq!(n.loads[1].bus1.nodes, vec![1, 0]);
+    assert_eq!(n.options.voltage_bases_kv, vec![115.0, 4.16, 0.48]);
+    assert_eq!(
+        (n.options.control_mode, n.solve_requests),
+        (ControlMode::Off, 1)
+    );
+    assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
+}
+
 // ---------------------------------------------------------------------------------------
 // Errors: each names the file and the line
 // ---------------------------------------------------------------------------------------

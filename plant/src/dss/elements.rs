@@ -37,7 +37,7 @@ pub(crate) enum PropErr {
 type PResult = Result<(), PropErr>;
 
 fn f(t: &Token) -> Result<f64, PropErr> {
-    lex::num(&t.value).map_err(PropErr::Bad)
+    lex::scalar(&t.value, t.grouped).map_err(PropErr::Bad)
 }
 
 fn positive(t: &Token) -> Result<f64, PropErr> {

@@ -189,6 +189,62 @@ pub(crate) fn num(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A scalar property value: a number, or, when the value was enclosed in brackets or
+/// quotes and has several items, OpenDSS's in-line RPN arithmetic, e.g. `(8 1000 /)`.
+/// Operators: `+ - * / ^` (y to the x), `sqr sqrt inv ln exp log10 chs swap pi`.
+pub(crate) fn scalar(s: &str, grouped: bool) -> Result<f64, String> {
+    let words: Vec<&str> = s
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|w| !w.is_empty())
+        .collect();
+    if !grouped || words.len() <= 1 {
+        return num(s);
+    }
+    let mut st: Vec<f64> = Vec::new();
+    let underflow = || format!("RPN `{}`: too few operands", s.trim());
+    for w in &words {
+        let lw = w.to_ascii_lowercase();
+        match lw.as_str() {
+            "+" | "-" | "*" | "/" | "^" | "swap" => {
+                let x = st.pop().ok_or_else(underflow)?;
+                let y = st.pop().ok_or_else(underflow)?;
+                match lw.as_str() {
+                    "+" => st.push(y + x),
+                    "-" => st.push(y - x),
+                    "*" => st.push(y * x),
+                    "/" => st.push(y / x),
+                    "^" => st.push(y.powf(x)),
+                    _ => {
+                        st.push(x);
+                        st.push(y);
+                    }
+                }
+            }
+            "sqr" | "sqrt" | "inv" | "ln" | "exp" | "log10" | "chs" => {
+                let x = st.pop().ok_or_else(underflow)?;
+                st.push(match lw.as_str() {
+                    "sqr" => x * x,
+                    "sqrt" => x.sqrt(),
+                    "inv" => 1.0 / x,
+                    "ln" => x.ln(),
+                    "exp" => x.exp(),
+                    "log10" => x.log10(),
+                    _ => -x,
+                });
+            }
+            "pi" => st.push(std::f64::consts::PI),
+            _ => st.push(
+                num(w).map_err(|_| format!("`{w}` is neither a number nor an RPN operator"))?,
+            ),
+        }
+    }
+    match st.as_slice() {
+        [v] if v.is_finite() => Ok(*v),
+        [_] => Err(format!("RPN `{}` is not finite", s.trim())),
+        _ => Err(format!("RPN `{}` leaves {} values", s.trim(), st.len())),
+    }
+}
+
 /// An integer (an integral floating-point literal such as `3.0` is accepted).
 pub(crate) fn int(s: &str) -> Result<i64, String> {
     let t = s.trim();
@@ -466,6 +522,20 @@ mod tests {
         assert!(boolean("maybe").is_err());
         assert_eq!(nums("4.16, 0.48").unwrap(), vec![4.16, 0.48]);
         assert_eq!(items("\"a b\" c"), vec!["a", "b", "c"]);
+    }
+
+    #[test]
+    fn dss_rpn_scalars() {
+        assert_eq!(scalar("8 1000 /", true).unwrap(), 0.008);
+        assert_eq!(scalar("2 3 ^ 1 -", true).unwrap(), 7.0);
+        assert_eq!(scalar("4 sqrt chs", true).unwrap(), -2.0);
+        assert_eq!(scalar("1 2 swap -", true).unwrap(), 1.0);
+        assert_eq!(scalar("5", true).unwrap(), 5.0);
+        assert!(scalar("1 2", true).is_err());
+        assert!(scalar("1 +", true).is_err());
+        assert!(scalar("1 0 /", true).is_err());
+        assert!(scalar("1 x +", true).is_err());
+        assert!(scalar("8 1000 /", false).is_err());
     }
 
     #[test]

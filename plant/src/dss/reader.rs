@@ -777,7 +777,7 @@ impl Reader {
             what,
         };
         let v = lower(&tok.value);
-        let number = || lex::num(&tok.value).map_err(|e| bad(&e));
+        let number = || lex::scalar(&tok.value, tok.grouped).map_err(|e| bad(&e));
         let count = || match lex::int(&tok.value) {
             Ok(i) if i >= 1 => Ok(i as usize),
             _ => Err(bad("must be a positive integer")),
