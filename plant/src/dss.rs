@@ -69,7 +69,8 @@ pub struct DssScript {
     pub warnings: Vec<DssWarning>,
 }
 
-/// Something the reader accepted without modelling it, or skipped.
+/// Something the reader accepted without modelling it, or skipped; displays as
+/// `file:line: message`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DssWarning {
     /// File of the command.
@@ -82,12 +83,7 @@ pub struct DssWarning {
 
 impl fmt::Display for DssWarning {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "{}: warning: {}",
-            at(&self.file, self.line),
-            self.message
-        )
+        write!(f, "{}: {}", at(&self.file, self.line), self.message)
     }
 }
 
@@ -369,7 +365,7 @@ mod tests {
             line: 3,
             message: "m".into(),
         };
-        assert_eq!(w.to_string(), "a.dss:3: warning: m");
+        assert_eq!(w.to_string(), "a.dss:3: m");
     }
 
     #[test]
