@@ -1166,7 +1166,12 @@ fn mangled_ieee123_never_panics() {
     let d = temp_dir("mangle");
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
     let (mut ok, mut err) = (0, 0);
-    for round in 0..150 {
+    // DSS_FUZZ_ROUNDS=<n> runs a longer campaign.
+    let rounds = std::env::var("DSS_FUZZ_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(150);
+    for round in 0..rounds {
         // Mangle one or two of the files, keep the others intact.
         let pick = rng.below(files.len());
         for (k, (f, text)) in files.iter().zip(&originals).enumerate() {
@@ -1219,7 +1224,11 @@ fn mangled_ieee123_never_panics() {
 #[test]
 fn random_garbage_never_panics() {
     let mut rng = Rng(12345);
-    for _ in 0..3000 {
+    let rounds: usize = std::env::var("DSS_FUZZ_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .map_or(3000, |n: usize| n * 20);
+    for _ in 0..rounds {
         let mut s = String::from("New Circuit.c\n");
         for _ in 0..rng.below(30) {
             s.push_str(NOISE[rng.below(NOISE.len())]);
