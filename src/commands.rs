@@ -130,8 +130,8 @@ fn write_voltages(pf: &PowerFlow, path: &Path) -> Result<()> {
     rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.cmp(&b.1)));
     let tmp = path.with_extension("csv.partial");
     {
-        let f = std::fs::File::create(&tmp)
-            .with_context(|| format!("creating {}", tmp.display()))?;
+        let f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let mut w = std::io::BufWriter::new(f);
         writeln!(w, "bus,phase,vmag_pu,vang_deg")?;
         for (bus, node, vpu, ang) in rows {

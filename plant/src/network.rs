@@ -322,7 +322,10 @@ pub struct Options {
     pub max_control_iter: usize,
     /// Most power-flow iterations in one solve.
     pub max_iter: usize,
-    /// Convergence tolerance, pu of the node voltage bases (OpenDSS: 1e-4).
+    /// Convergence tolerance: the largest change of any node voltage between two
+    /// iterations, pu of the node's voltage base. gfems defaults to 1e-6, tighter than
+    /// OpenDSS's 1e-4, so that source power equals load plus losses to 1e-6 relative
+    /// (at 1e-4 the IEEE 123 balance closes only to 1.5e-5); `Set Tolerance=` overrides.
     pub tolerance_pu: f64,
     /// Multiplier on every load's P and Q.
     pub load_mult: f64,
@@ -336,7 +339,7 @@ impl Default for Options {
             control_mode: ControlMode::Static,
             max_control_iter: 10,
             max_iter: 15,
-            tolerance_pu: 1e-4,
+            tolerance_pu: 1e-6,
             load_mult: 1.0,
         }
     }
