@@ -52,6 +52,8 @@ pub trait Scalar:
 {
     /// Additive identity.
     fn zero() -> Self;
+    /// Multiplicative identity.
+    fn one() -> Self;
     /// Magnitude (for pivot checks).
     fn magnitude(self) -> f64;
 }
@@ -59,6 +61,9 @@ pub trait Scalar:
 impl Scalar for f64 {
     fn zero() -> Self {
         0.0
+    }
+    fn one() -> Self {
+        1.0
     }
     fn magnitude(self) -> f64 {
         self.abs()
@@ -68,6 +73,9 @@ impl Scalar for f64 {
 impl Scalar for Complex64 {
     fn zero() -> Self {
         Complex64::new(0.0, 0.0)
+    }
+    fn one() -> Self {
+        Complex64::new(1.0, 0.0)
     }
     fn magnitude(self) -> f64 {
         self.norm()
@@ -329,6 +337,8 @@ pub struct Lu<T> {
     vals: Vec<T>,
     /// Magnitude scale of each permuted row before elimination (pivot checks).
     scale: Vec<f64>,
+    /// 1 / U(k,k), so that the backward substitution multiplies instead of divides.
+    inv_diag: Vec<T>,
 }
 
 impl<T: Scalar> Lu<T> {
@@ -339,6 +349,7 @@ impl<T: Scalar> Lu<T> {
             sym: Arc::clone(sym),
             vals: vec![T::zero(); sym.n + 2 * sym.idx.len()],
             scale: vec![0.0; sym.n],
+            inv_diag: vec![T::zero(); sym.n],
         };
         lu.refactor_mapped(a, &map)?;
         Ok(lu)
@@ -384,6 +395,9 @@ impl<T: Scalar> Lu<T> {
                 self.vals[u.target as usize] -= d;
             }
         }
+        for k in 0..n {
+            self.inv_diag[k] = T::one() / self.vals[k];
+        }
         Ok(())
     }
 
@@ -402,23 +416,21 @@ impl<T: Scalar> Lu<T> {
         for k in 0..n {
             work[k] = x[sym.perm[k]];
         }
-        let (diag, rest) = self.vals.split_at(n);
-        let (upper, lower) = rest.split_at(m);
+        let (upper, lower) = self.vals[n..].split_at(m);
         for k in 0..n {
             let yk = work[k];
-            for p in sym.ptr[k]..sym.ptr[k + 1] {
-                let i = sym.idx[p] as usize;
-                let d = lower[p] * yk;
-                work[i] -= d;
+            let (s, e) = (sym.ptr[k], sym.ptr[k + 1]);
+            for (&i, &l) in sym.idx[s..e].iter().zip(&lower[s..e]) {
+                work[i as usize] -= l * yk;
             }
         }
         for k in (0..n).rev() {
-            let mut s = work[k];
-            for p in sym.ptr[k]..sym.ptr[k + 1] {
-                let j = sym.idx[p] as usize;
-                s -= upper[p] * work[j];
+            let (s, e) = (sym.ptr[k], sym.ptr[k + 1]);
+            let mut acc = work[k];
+            for (&j, &u) in sym.idx[s..e].iter().zip(&upper[s..e]) {
+                acc -= u * work[j as usize];
             }
-            work[k] = s / diag[k];
+            work[k] = acc * self.inv_diag[k];
         }
         for k in 0..n {
             x[sym.perm[k]] = work[k];

@@ -159,7 +159,8 @@ impl LoadBranch {
         let s = self.s_va * mult;
         let vb = self.vbase_v;
         let yeq = s.conj() / (vb * vb);
-        let vmag = v.norm();
+        // sqrt of the squared norm: `norm()` goes through `hypot`, several times slower.
+        let vmag = v.norm_sqr().sqrt();
         match self.model {
             LoadModel::ConstantZ => yeq * v,
             LoadModel::ConstantPq => {
@@ -261,6 +262,8 @@ pub struct PowerFlow {
     max_iter: usize,
     work: Vec<Complex64>,
     rhs: Vec<Complex64>,
+    /// 1 / vbase^2 per node, 1/V^2.
+    inv_vbase_sq: Vec<f64>,
 }
 
 impl PowerFlow {
@@ -544,7 +547,13 @@ impl PowerFlow {
             max_iter,
             work: vec![Complex64::new(0.0, 0.0); n],
             rhs: vec![Complex64::new(0.0, 0.0); n],
+            inv_vbase_sq: Vec::new(),
         };
+        pf.inv_vbase_sq = pf
+            .nodes
+            .iter()
+            .map(|nd| 1.0 / (nd.vbase_v * nd.vbase_v))
+            .collect();
         pf.refactor()?;
         Ok(pf)
     }
@@ -615,13 +624,15 @@ impl PowerFlow {
                 }
             }
             self.lu.solve_with_work(&mut self.rhs, &mut self.work);
-            worst = (0, 0.0);
+            // Largest change in pu, compared squared (no square root per node).
+            let mut worst_sq = (0usize, 0.0f64);
             for i in 0..n {
-                let d = (self.rhs[i] - self.v[i]).norm() / self.nodes[i].vbase_v;
-                if d > worst.1 {
-                    worst = (i, d);
+                let d = (self.rhs[i] - self.v[i]).norm_sqr() * self.inv_vbase_sq[i];
+                if d > worst_sq.1 || d.is_nan() {
+                    worst_sq = (i, d);
                 }
             }
+            worst = (worst_sq.0, worst_sq.1.sqrt());
             std::mem::swap(&mut self.v, &mut self.rhs);
             if !worst.1.is_finite() {
                 break;
@@ -760,6 +771,11 @@ impl PowerFlow {
                 }
             })
             .collect()
+    }
+
+    /// Stored off-diagonal entries of L (fill-in included).
+    pub fn lu_nnz(&self) -> usize {
+        self.sym.nnz_l()
     }
 
     /// The nodes, in system order.
