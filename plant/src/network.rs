@@ -225,7 +225,7 @@ pub struct Transformer {
     /// Windings, winding 1 first.
     pub windings: Vec<Winding>,
     /// Short-circuit reactances in percent on winding 1's kVA, in OpenDSS's `XscArray`
-    /// order: (1-2, 1-3, ..., 1-n, 2-3, ..., 2-n, ...). For two windings: [XHL]; for three:
+    /// order: (1-2, 1-3, ..., 1-n, 2-3, ..., 2-n, ...). For two windings: `[XHL]`; for three:
     /// [XHL, XHT, XLT].
     pub xsc_pct: Vec<f64>,
     /// No-load (core) losses, percent of winding 1's kVA.
