@@ -16,6 +16,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod dss;
+pub mod emt;
 pub mod linalg;
 pub mod network;
 pub mod phasor;

@@ -1,0 +1,1 @@
+//! Dispatch problem (being written).

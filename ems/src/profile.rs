@@ -1,0 +1,1 @@
+//! Load and PV profiles (being written).

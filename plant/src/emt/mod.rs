@@ -1,0 +1,1 @@
+//! EMT simulation (being written).
