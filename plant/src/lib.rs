@@ -15,6 +15,7 @@
 // Index loops over small dense and sparse matrices read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
 
+pub mod bess;
 pub mod dss;
 pub mod emt;
 pub mod linalg;

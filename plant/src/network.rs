@@ -298,6 +298,44 @@ pub struct Vsource {
     pub enabled: bool,
 }
 
+/// A three-phase shunt to ground given by its sequence admittances (a grounding
+/// transformer's zero-sequence path, a transformer's magnetising branch with a three-limb
+/// core). The phase admittance matrix is `Y_s = (2 Y1 + Y0) / 3` on the diagonal and
+/// `Y_m = (Y0 - Y1) / 3` off it; the element draws `I = Y V` from phase-to-ground voltages.
+#[derive(Debug, Clone)]
+pub struct SequenceShunt {
+    /// Element name, lower case.
+    pub name: String,
+    /// The three phase conductors.
+    pub bus1: Terminal,
+    /// Positive- (and negative-) sequence admittance, S.
+    pub y1_s: Complex64,
+    /// Zero-sequence admittance, S.
+    pub y0_s: Complex64,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
+/// A grid-following inverter (PV plant) that injects balanced, positive-sequence currents
+/// synchronised to the positive-sequence voltage at its terminals (a PLL-based current
+/// controller): `I1 = conj((P + jQ) / (3 V1))`, `I_a = I1`, `I_b = a^2 I1`, `I_c = a I1`.
+/// Its per-phase powers are equal only when the terminal voltage is balanced.
+#[derive(Debug, Clone)]
+pub struct CurrentInverter {
+    /// Element name, lower case.
+    pub name: String,
+    /// The three phase conductors (phases a, b, c in order).
+    pub bus1: Terminal,
+    /// Active power delivered, W (total of the three phases).
+    pub p_w: f64,
+    /// Reactive power delivered, var (total; positive = capacitive, supplying).
+    pub q_var: f64,
+    /// Apparent-power rating, VA.
+    pub rating_va: f64,
+    /// Element enabled.
+    pub enabled: bool,
+}
+
 /// How controls act in a solution (OpenDSS `Set ControlMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ControlMode {
@@ -364,6 +402,10 @@ pub struct Network {
     pub transformers: Vec<Transformer>,
     /// Tap-changer controls.
     pub reg_controls: Vec<RegControl>,
+    /// Sequence-admittance shunts (grounding transformers, magnetising branches).
+    pub shunts: Vec<SequenceShunt>,
+    /// Grid-following inverters (balanced current injections).
+    pub inverters: Vec<CurrentInverter>,
     /// Explicit line-line voltage bases by bus, kV (`SetkVBase`), overriding
     /// `CalcVoltageBases`.
     pub bus_kv_base: HashMap<String, f64>,
@@ -387,6 +429,8 @@ impl Network {
             capacitors: Vec::new(),
             transformers: Vec::new(),
             reg_controls: Vec::new(),
+            shunts: Vec::new(),
+            inverters: Vec::new(),
             bus_kv_base: HashMap::new(),
             bus_coords: HashMap::new(),
             calc_voltage_bases: false,
@@ -397,6 +441,35 @@ impl Network {
     /// The transformer called `name` (lower case), if any.
     pub fn transformer(&self, name: &str) -> Option<&Transformer> {
         self.transformers.iter().find(|t| t.name == name)
+    }
+
+    /// Disables the element `Class.name` (case-insensitive; classes Vsource, Line,
+    /// Transformer, Load, Capacitor, RegControl). Returns false when there is no such
+    /// element.
+    pub fn disable(&mut self, element: &str) -> bool {
+        let lower = element.to_ascii_lowercase();
+        let Some((class, name)) = lower.split_once('.') else {
+            return false;
+        };
+        let mut found = false;
+        macro_rules! off {
+            ($list:expr) => {
+                for e in $list.iter_mut().filter(|e| e.name == name) {
+                    e.enabled = false;
+                    found = true;
+                }
+            };
+        }
+        match class {
+            "vsource" | "circuit" => off!(self.vsources),
+            "line" => off!(self.lines),
+            "transformer" => off!(self.transformers),
+            "load" => off!(self.loads),
+            "capacitor" => off!(self.capacitors),
+            "regcontrol" => off!(self.reg_controls),
+            _ => {}
+        }
+        found
     }
 
     /// Mutable access to the transformer called `name` (lower case).

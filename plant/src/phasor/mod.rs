@@ -113,6 +113,8 @@ pub enum ElementKind {
     Transformer,
     /// A capacitor.
     Capacitor,
+    /// A sequence-admittance shunt.
+    Shunt,
 }
 
 /// A compiled element: its primitive, and for each conductor the system node (None:
@@ -197,6 +199,31 @@ impl LoadBranch {
     }
 }
 
+/// A grid-following inverter bound to its nodes.
+#[derive(Debug, Clone, Copy)]
+struct CompiledInverter {
+    index: usize,
+    nodes: [Option<usize>; 3],
+    /// Power delivered, VA.
+    s_va: Complex64,
+}
+
+impl CompiledInverter {
+    /// Phase currents injected for phase voltages `v`: balanced, positive sequence,
+    /// `I1 = conj(S / (3 V1))`.
+    #[inline]
+    fn currents(&self, v: [Complex64; 3]) -> [Complex64; 3] {
+        let a = crate::sequence::A;
+        let a2 = crate::sequence::A2;
+        let v1 = (v[0] + a * v[1] + a2 * v[2]) / 3.0;
+        if v1.norm_sqr() == 0.0 {
+            return [Complex64::new(0.0, 0.0); 3];
+        }
+        let i1 = (self.s_va / (v1 * 3.0)).conj();
+        [i1, a2 * i1, a * i1]
+    }
+}
+
 /// A regulator control bound to its compiled transformer.
 #[derive(Debug, Clone)]
 struct CompiledReg {
@@ -246,6 +273,7 @@ pub struct PowerFlow {
     nodes: Vec<NodeInfo>,
     elements: Vec<CompiledElement>,
     branches: Vec<LoadBranch>,
+    inverters: Vec<CompiledInverter>,
     regs: Vec<CompiledReg>,
     source_current: Vec<Complex64>,
     sym: Arc<Symbolic>,
@@ -414,6 +442,42 @@ impl PowerFlow {
                 injection: inj,
             });
         }
+        for (i, sh) in net.shunts.iter().enumerate().filter(|(_, s)| s.enabled) {
+            let name = format!("SequenceShunt.{}", sh.name);
+            check_conductors(&name, 1, sh.bus1.nodes.len(), 3)?;
+            let y = yprim::sequence_shunt(sh.y1_s, sh.y0_s);
+            let cn = sh
+                .bus1
+                .nodes
+                .iter()
+                .map(|&n| node_of(&sh.bus1.bus, n, &mut nodes))
+                .collect();
+            elements.push(CompiledElement {
+                kind: ElementKind::Shunt,
+                index: i,
+                name,
+                y,
+                nodes: cn,
+                terminal_sizes: vec![3],
+                injection: vec![Complex64::new(0.0, 0.0); 3],
+            });
+        }
+        let mut inverters = Vec::new();
+        for (i, inv) in net.inverters.iter().enumerate().filter(|(_, v)| v.enabled) {
+            let name = format!("CurrentInverter.{}", inv.name);
+            check_conductors(&name, 1, inv.bus1.nodes.len(), 3)?;
+            let cn: Vec<Option<usize>> = inv
+                .bus1
+                .nodes
+                .iter()
+                .map(|&n| node_of(&inv.bus1.bus, n, &mut nodes))
+                .collect();
+            inverters.push(CompiledInverter {
+                index: i,
+                nodes: [cn[0], cn[1], cn[2]],
+                s_va: Complex64::new(inv.p_w, inv.q_var),
+            });
+        }
         let mut branches = Vec::new();
         for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
             let name = format!("Load.{}", ld.name);
@@ -472,9 +536,13 @@ impl PowerFlow {
             let ti = net
                 .transformers
                 .iter()
-                .position(|t| t.name == rc.transformer && t.enabled)
+                .position(|t| t.name == rc.transformer)
                 .ok_or_else(unknown)?;
             let tr = &net.transformers[ti];
+            if !tr.enabled {
+                // A control of a transformer that is out of service does nothing.
+                continue;
+            }
             if rc.winding == 0 || rc.winding > tr.windings.len() {
                 return Err(unknown());
             }
@@ -534,6 +602,7 @@ impl PowerFlow {
             nodes,
             elements,
             branches,
+            inverters,
             regs,
             source_current,
             sym: Arc::clone(&sym),
@@ -621,6 +690,16 @@ impl PowerFlow {
                 }
                 if let Some(k) = b.lo {
                     self.rhs[k] += comp;
+                }
+            }
+            for inv in &self.inverters {
+                let vn = inv
+                    .nodes
+                    .map(|k| k.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]));
+                for (c, i) in inv.currents(vn).into_iter().enumerate() {
+                    if let Some(k) = inv.nodes[c] {
+                        self.rhs[k] += i;
+                    }
                 }
             }
             self.lu.solve_with_work(&mut self.rhs, &mut self.work);
@@ -773,6 +852,19 @@ impl PowerFlow {
             .collect()
     }
 
+    /// Node voltages caused by the current injections alone (node index, A):
+    /// `V = Y^-1 I`, with `Y` as stamped (sources as their internal impedance, loads at
+    /// their rated-voltage admittance, grid-following inverters as open circuits). The
+    /// Thevenin impedances of the network at any set of nodes come from this.
+    pub fn linear_response(&self, injections: &[(usize, Complex64)]) -> Vec<Complex64> {
+        let mut x = vec![Complex64::new(0.0, 0.0); self.nodes.len()];
+        for &(k, i) in injections {
+            x[k] += i;
+        }
+        self.lu.solve_in_place(&mut x);
+        x
+    }
+
     /// Stored off-diagonal entries of L (fill-in included).
     pub fn lu_nnz(&self) -> usize {
         self.sym.nnz_l()
@@ -884,6 +976,31 @@ impl PowerFlow {
         out
     }
 
+    /// Power delivered by each enabled grid-following inverter, per phase, VA, with its
+    /// index in the network's list.
+    pub fn inverter_powers(&self) -> Vec<(usize, [Complex64; 3])> {
+        self.inverters
+            .iter()
+            .map(|inv| {
+                let vn = inv.nodes.map(|k| self.node_v(k));
+                let i = inv.currents(vn);
+                (inv.index, [0, 1, 2].map(|p| vn[p] * i[p].conj()))
+            })
+            .collect()
+    }
+
+    /// Sets the power output of inverter `index` (index in the network's list), VA.
+    /// Takes effect at the next solution; `Y` is unchanged.
+    pub fn set_inverter_power(&mut self, index: usize, s_va: Complex64) {
+        for inv in self.inverters.iter_mut().filter(|i| i.index == index) {
+            inv.s_va = s_va;
+        }
+        if let Some(n) = self.net.inverters.get_mut(index) {
+            n.p_w = s_va.re;
+            n.q_var = s_va.im;
+        }
+    }
+
     /// Total load power, VA.
     pub fn total_load_power(&self) -> Complex64 {
         self.load_powers().iter().map(|(_, s)| s).sum()
@@ -910,6 +1027,14 @@ impl PowerFlow {
             }
             if let Some(k) = b.lo {
                 r[k] -= i;
+            }
+        }
+        for inv in &self.inverters {
+            let i = inv.currents(inv.nodes.map(|k| self.node_v(k)));
+            for (c, ic) in i.iter().enumerate() {
+                if let Some(k) = inv.nodes[c] {
+                    r[k] -= ic;
+                }
             }
         }
         r.iter().map(|c| c.norm()).fold(0.0, f64::max)

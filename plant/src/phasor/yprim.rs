@@ -282,6 +282,20 @@ pub fn capacitor(c: &Capacitor, frequency_hz: f64) -> CMat {
     m
 }
 
+/// Three-phase shunt to ground from its sequence admittances: `Y_s = (2 Y1 + Y0)/3` on
+/// the diagonal, `Y_m = (Y0 - Y1)/3` off it.
+pub fn sequence_shunt(y1: Complex64, y0: Complex64) -> CMat {
+    let ys = (y1 * 2.0 + y0) / 3.0;
+    let ym = (y0 - y1) / 3.0;
+    let mut m = CMat::zeros(3);
+    for i in 0..3 {
+        for j in 0..3 {
+            m.set(i, j, if i == j { ys } else { ym });
+        }
+    }
+    m
+}
+
 /// Kron reduction: eliminates the conductors in `open` (floating, no injection) from a
 /// primitive; returns the matrix over the remaining conductors in their order.
 pub fn kron_reduce(y: &CMat, open: &[bool]) -> Option<CMat> {
