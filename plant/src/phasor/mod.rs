@@ -292,6 +292,8 @@ pub struct PowerFlow {
     rhs: Vec<Complex64>,
     /// 1 / vbase^2 per node, 1/V^2.
     inv_vbase_sq: Vec<f64>,
+    /// Load data changed since `Y` was last stamped.
+    y_dirty: bool,
 }
 
 impl PowerFlow {
@@ -617,6 +619,7 @@ impl PowerFlow {
             work: vec![Complex64::new(0.0, 0.0); n],
             rhs: vec![Complex64::new(0.0, 0.0); n],
             inv_vbase_sq: Vec::new(),
+            y_dirty: false,
         };
         pf.inv_vbase_sq = pf
             .nodes
@@ -630,6 +633,7 @@ impl PowerFlow {
     /// Re-assembles `Y` from the element primitives and the loads at the present load
     /// multiplier and refactors it numerically (the symbolic analysis is kept).
     fn refactor(&mut self) -> Result<(), PhasorError> {
+        self.y_dirty = false;
         let mult = self.load_mult;
         for b in &mut self.branches {
             b.y_stamped = (b.s_va * mult).conj() / (b.vbase_v * b.vbase_v);
@@ -655,6 +659,22 @@ impl PowerFlow {
     /// refactored: the change enters through the load currents.
     pub fn set_load_mult(&mut self, mult: f64) {
         self.load_mult = mult;
+    }
+
+    /// Sets the rated power of load `index` (index in the network's list), W and var.
+    /// `Y` is refactored at the next [`PowerFlow::solve`] so that the new rated admittance
+    /// is in it; [`PowerFlow::solve_power_flow`] alone converges on the old one.
+    pub fn set_load_power(&mut self, index: usize, p_w: f64, q_var: f64) {
+        let Some(ld) = self.net.loads.get_mut(index) else {
+            return;
+        };
+        ld.p_w = p_w;
+        ld.q_var = q_var;
+        let s = Complex64::new(p_w, q_var) / ld.phases as f64;
+        for b in self.branches.iter_mut().filter(|b| b.load == index) {
+            b.s_va = s;
+        }
+        self.y_dirty = true;
     }
 
     /// Present load multiplier.
@@ -732,7 +752,7 @@ impl PowerFlow {
     /// regulator actions in order of their delays, until all are in band or the
     /// control-iteration limit is reached.
     pub fn solve(&mut self) -> Result<SolveReport, PhasorError> {
-        if (self.stamped_mult - self.load_mult).abs() > 0.0 {
+        if (self.stamped_mult - self.load_mult).abs() > 0.0 || self.y_dirty {
             self.refactor()?;
         }
         let mut report = SolveReport {
