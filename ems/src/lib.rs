@@ -7,6 +7,7 @@
 //!   defaults;
 //! - [`problem`]: the dispatch optimisation (clarabel).
 
+pub mod groups;
 pub mod problem;
 pub mod profile;
 pub mod scenario;
