@@ -1,1 +1,670 @@
-//! EMT simulation (being written).
+//! Electromagnetic-transient (EMT) simulation: nodal analysis with trapezoidal companion
+//! models (Dommel) at a fixed step.
+//!
+//! # Equations
+//!
+//! Every component is replaced, for one step `t -> t + h`, by a conductance matrix and a
+//! history current source (its *companion model*, [`port`]): an inductance
+//! `v = L di/dt` becomes `i(t+h) = (h/2L) v(t+h) + [i(t) + (h/2L) v(t)]`, a capacitance
+//! `i = C dv/dt` becomes `i(t+h) = (2C/h) v(t+h) - [(2C/h) v(t) + i(t)]`. Kirchhoff's
+//! current law at every node then reads
+//!
+//! ```text
+//!     G v(t+h) = i_src(t+h) - sum_components i_hist(t)
+//! ```
+//!
+//! with `G` constant while the topology and the step are. The engine factors `G` once
+//! ([`crate::sparse`]: symbolic analysis once, a numeric refactorisation when a breaker
+//! operates) and each step is: every component adds its history source to the right-hand
+//! side ([`Component::stamp_rhs`]), one forward/backward substitution, every component
+//! updates its state from the new node voltages ([`Component::update`]). No allocation
+//! happens in that loop.
+//!
+//! Node 0 is the ground: components stamp it like any node and the engine drops its row
+//! and column. Voltage and current vectors handed to components are indexed by node with
+//! entry 0 = ground (always 0 V), so components need no ground test.
+//!
+//! Ideal voltage sources to ground fix their nodes: the engine replaces the node's row of
+//! `G` by the identity row (`v_k = e(t)`), keeps the removed entries, and recovers the
+//! source current from them after the solution (no extra unknowns, no zero pivots).
+//!
+//! # Discontinuities
+//!
+//! The trapezoidal rule has no numerical damping: a current forced to change abruptly in
+//! an inductance (a breaker opening, a source stepping) leaves an undamped oscillation of
+//! period `2h` ("chatter"). When a component reports a discontinuity at the start of a
+//! step ([`Component::discontinuity`]), the engine refactors and takes two backward-Euler
+//! half steps (the *critical damping adjustment* of Marti and Lin, 1989), then returns
+//! to the trapezoidal rule at the full step. The time grid is unchanged.
+//!
+//! # Phasors
+//!
+//! Phasors are RMS, as in [`crate::phasor`], and mean `x(t) = sqrt(2) Re(X e^{j w t})`
+//! with `t` the simulation time. [`Simulation::set_state_from_phasor`] sets every
+//! component's state to the sinusoidal steady state of a set of node phasors, so a
+//! simulation can start from a power-flow solution.
+//!
+//! # Example: an R-L circuit switched onto a DC source
+//!
+//! ```
+//! use plant::emt::{Circuit, Simulation, elements::{Inductor, TheveninSource, Waveform}};
+//! let mut c = Circuit::new();
+//! let a = c.node("a", 1);
+//! // 100 V step behind 10 ohm, into 10 mH: tau = 1 ms.
+//! c.add(TheveninSource::new("src", &[0], &[a], vec![Waveform::Step { value: 100.0, t_on: 0.0 }],
+//!     &[10.0], &[0.0]).unwrap());
+//! let l = c.add(Inductor::new("l", a, 0, 10e-3).unwrap());
+//! let mut sim = Simulation::new(c, 50e-6).unwrap();
+//! sim.run_until(5e-3).unwrap();
+//! let i = sim.component::<Inductor>(l).unwrap().current();
+//! let exact = 10.0 * (1.0 - (-5.0f64).exp());
+//! assert!((i - exact).abs() < 1e-3 * 10.0);
+//! ```
+
+pub mod build;
+pub mod control;
+pub mod elements;
+pub mod inverter;
+pub mod port;
+pub mod transformer;
+
+pub use port::Rule;
+
+use crate::phasor::PowerFlow;
+use crate::sparse::{Lu, SparseError, Symbolic, Triplets};
+use num_complex::Complex64;
+use std::any::Any;
+use std::collections::HashMap;
+use std::sync::Arc;
+
+/// The ground node (reference, 0 V).
+pub const GROUND: usize = 0;
+
+/// Default integration step, s (DESIGN section 4.3).
+pub const DEFAULT_STEP_S: f64 = 50e-6;
+
+/// Errors of the EMT layer.
+#[derive(Debug, thiserror::Error)]
+pub enum EmtError {
+    /// The conductance matrix is singular at a node.
+    #[error("the conductance matrix is singular at node {node}: it is isolated or floating")]
+    Singular {
+        /// Node name, `bus.node`.
+        node: String,
+    },
+    /// A component's parameters are unusable.
+    #[error("{component}: {reason}")]
+    BadParameter {
+        /// Component name.
+        component: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The solution became non-finite.
+    #[error("the solution is not finite at node {node} at t = {t} s")]
+    NotFinite {
+        /// Node name.
+        node: String,
+        /// Simulation time, s.
+        t: f64,
+    },
+    /// Two ideal sources drive the same node, or an ideal source is not to ground.
+    #[error("{component}: {reason}")]
+    BadTopology {
+        /// Component name.
+        component: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl EmtError {
+    /// A [`EmtError::BadParameter`] for `component`.
+    pub fn bad(component: &str, reason: impl Into<String>) -> Self {
+        EmtError::BadParameter {
+            component: component.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The stamping interface every component implements (cf. DPsim's `MNAInterface`).
+///
+/// Call order per step `t -> t + h`: [`Component::stamp_rhs`] with `t + h`, the solve,
+/// [`Component::update`] with `t + h` and the new node voltages. [`Component::set_step`]
+/// and [`Component::stamp_matrix`] are called once per topology or step change.
+pub trait Component: Any + Send {
+    /// Name, for messages.
+    fn name(&self) -> &str;
+    /// Prepares the companion model for step `h` and `rule` (keeps the state).
+    fn set_step(&mut self, h: f64, rule: Rule) -> Result<(), EmtError>;
+    /// Adds the conductance stamp (node indices, ground = 0 included).
+    fn stamp_matrix(&self, g: &mut Triplets<f64>);
+    /// Adds the history and source currents for the step ending at `t` (node-indexed
+    /// `rhs`: current injected into each node).
+    fn stamp_rhs(&self, t: f64, rhs: &mut [f64]);
+    /// Updates the state from the node voltages `v` at time `t` (the end of the step).
+    fn update(&mut self, t: f64, v: &[f64]);
+    /// Sets the state to the sinusoidal steady state of the node phasors `v` (RMS,
+    /// node-indexed, `v[0] = 0`) at `frequency_hz`, at simulation time `t`.
+    fn set_state_from_phasor(
+        &mut self,
+        v: &[Complex64],
+        frequency_hz: f64,
+        t: f64,
+    ) -> Result<(), EmtError>;
+    /// True when the component changes its conductances or has a jump in a source at the
+    /// step starting at `t` (the engine then refactors and damps, see the module docs).
+    /// Called only for components whose [`Component::can_switch`] is true.
+    fn discontinuity(&mut self, _t: f64) -> bool {
+        false
+    }
+    /// Whether [`Component::discontinuity`] can ever be true.
+    fn can_switch(&self) -> bool {
+        false
+    }
+    /// Nodes whose voltage this component fixes (ideal sources to ground).
+    fn driven_nodes(&self) -> Vec<usize> {
+        Vec::new()
+    }
+    /// Writes the fixed voltages at time `t` into `rhs` at the driven nodes.
+    fn stamp_driven(&self, _t: f64, _rhs: &mut [f64]) {}
+    /// Receives the currents the driven nodes inject into the network, in the order of
+    /// [`Component::driven_nodes`].
+    fn set_driven_currents(&mut self, _i: &[f64]) {}
+    /// Appends (node, current drawn out of that node by this component) at the present
+    /// state; `v` are the present node voltages. For diagnostics and power accounting.
+    fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>);
+    /// Energy stored in the component's inductances and capacitances, J.
+    fn stored_energy(&self) -> f64 {
+        0.0
+    }
+    /// Upcast for downcasting to the concrete type.
+    fn as_any(&self) -> &dyn Any;
+    /// Mutable upcast.
+    fn as_any_mut(&mut self) -> &mut dyn Any;
+}
+
+/// Implements the two `Any` upcasts of [`Component`].
+#[macro_export]
+macro_rules! impl_any {
+    () => {
+        fn as_any(&self) -> &dyn std::any::Any {
+            self
+        }
+        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+            self
+        }
+    };
+}
+
+/// Handle of a component in a [`Circuit`] / [`Simulation`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ComponentId(pub usize);
+
+/// A circuit under construction: nodes and components.
+pub struct Circuit {
+    names: Vec<(String, u32)>,
+    index: HashMap<(String, u32), usize>,
+    comps: Vec<Box<dyn Component>>,
+    internal: u32,
+}
+
+impl Default for Circuit {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Circuit {
+    /// An empty circuit (only the ground node).
+    pub fn new() -> Self {
+        Self {
+            names: vec![("ground".into(), 0)],
+            index: HashMap::new(),
+            comps: Vec::new(),
+            internal: 0,
+        }
+    }
+
+    /// The node `bus.k` (created on first use); `k = 0` is the ground.
+    pub fn node(&mut self, bus: &str, k: u32) -> usize {
+        if k == 0 {
+            return GROUND;
+        }
+        let key = (bus.to_ascii_lowercase(), k);
+        if let Some(&i) = self.index.get(&key) {
+            return i;
+        }
+        self.names.push(key.clone());
+        let i = self.names.len() - 1;
+        self.index.insert(key, i);
+        i
+    }
+
+    /// A new node private to a component, named `owner.#k` with `k > 100000`.
+    pub fn internal_node(&mut self, owner: &str) -> usize {
+        self.internal += 1;
+        let k = 100_000 + self.internal;
+        self.node(&format!("{owner}#"), k)
+    }
+
+    /// The node `bus.k` if it exists.
+    pub fn find_node(&self, bus: &str, k: u32) -> Option<usize> {
+        if k == 0 {
+            return Some(GROUND);
+        }
+        self.index.get(&(bus.to_ascii_lowercase(), k)).copied()
+    }
+
+    /// Number of nodes, ground excluded.
+    pub fn n_nodes(&self) -> usize {
+        self.names.len() - 1
+    }
+
+    /// Name `bus.k` of node `i`.
+    pub fn node_name(&self, i: usize) -> String {
+        let (b, k) = &self.names[i];
+        format!("{b}.{k}")
+    }
+
+    /// (bus, k) of node `i`.
+    pub fn node_key(&self, i: usize) -> (&str, u32) {
+        let (b, k) = &self.names[i];
+        (b.as_str(), *k)
+    }
+
+    /// Adds a component.
+    pub fn add<C: Component>(&mut self, c: C) -> ComponentId {
+        self.comps.push(Box::new(c));
+        ComponentId(self.comps.len() - 1)
+    }
+
+    /// Adds a boxed component.
+    pub fn add_boxed(&mut self, c: Box<dyn Component>) -> ComponentId {
+        self.comps.push(c);
+        ComponentId(self.comps.len() - 1)
+    }
+
+    /// Number of components.
+    pub fn n_components(&self) -> usize {
+        self.comps.len()
+    }
+}
+
+/// One ideal-source node: the row entries the identity row replaced.
+#[derive(Debug, Clone)]
+struct DrivenRow {
+    node: usize,
+    entries: Vec<(usize, f64)>,
+    saved_rhs: f64,
+}
+
+/// A circuit being simulated at a fixed step.
+pub struct Simulation {
+    circuit: Circuit,
+    dt: f64,
+    t0: f64,
+    steps: u64,
+    t_now: f64,
+    full: Triplets<f64>,
+    reduced: Triplets<f64>,
+    sym: Arc<Symbolic>,
+    lu: Lu<f64>,
+    switching: Vec<usize>,
+    driven: Vec<DrivenRow>,
+    driven_of: Vec<Option<usize>>,
+    /// (component, first driven row, count).
+    driven_groups: Vec<(usize, usize, usize)>,
+    driven_i: Vec<f64>,
+    rhs: Vec<f64>,
+    v: Vec<f64>,
+    work: Vec<f64>,
+    refactors: u64,
+    damped_steps: u64,
+}
+
+impl Simulation {
+    /// Prepares `circuit` for simulation at step `dt` (s), starting at t = 0 with every
+    /// state at zero: symbolic analysis and first factorisation.
+    pub fn new(circuit: Circuit, dt: f64) -> Result<Self, EmtError> {
+        if !(dt > 0.0 && dt.is_finite()) {
+            return Err(EmtError::bad(
+                "simulation",
+                format!("step {dt} s must be positive"),
+            ));
+        }
+        let n = circuit.n_nodes();
+        if n == 0 {
+            return Err(EmtError::bad("simulation", "the circuit has no node"));
+        }
+        let mut sim = Simulation {
+            switching: Vec::new(),
+            driven: Vec::new(),
+            driven_of: vec![None; n + 1],
+            driven_groups: Vec::new(),
+            driven_i: Vec::new(),
+            full: Triplets::new(n + 1),
+            reduced: Triplets::new(n),
+            sym: Symbolic::analyse(0, std::iter::empty()),
+            lu: Lu::factor(&Symbolic::analyse(0, std::iter::empty()), &Triplets::new(0))
+                .map_err(|_| EmtError::bad("simulation", "empty factor"))?,
+            rhs: vec![0.0; n + 1],
+            v: vec![0.0; n + 1],
+            work: vec![0.0; n],
+            circuit,
+            dt,
+            t0: 0.0,
+            steps: 0,
+            t_now: 0.0,
+            refactors: 0,
+            damped_steps: 0,
+        };
+        for (k, c) in sim.circuit.comps.iter().enumerate() {
+            if c.can_switch() {
+                sim.switching.push(k);
+            }
+            let nodes = c.driven_nodes();
+            if nodes.is_empty() {
+                continue;
+            }
+            let start = sim.driven.len();
+            for &nd in &nodes {
+                if nd == GROUND || nd > n {
+                    return Err(EmtError::BadTopology {
+                        component: c.name().to_string(),
+                        reason: format!("an ideal source cannot drive node {nd}"),
+                    });
+                }
+                if sim.driven_of[nd].is_some() {
+                    return Err(EmtError::BadTopology {
+                        component: c.name().to_string(),
+                        reason: format!(
+                            "node {} is already driven by another ideal source",
+                            sim.circuit.node_name(nd)
+                        ),
+                    });
+                }
+                sim.driven_of[nd] = Some(sim.driven.len());
+                sim.driven.push(DrivenRow {
+                    node: nd,
+                    entries: Vec::new(),
+                    saved_rhs: 0.0,
+                });
+            }
+            sim.driven_groups.push((k, start, nodes.len()));
+        }
+        sim.driven_i = vec![0.0; sim.driven.len()];
+        sim.set_rule(dt, Rule::Trapezoidal)?;
+        sim.assemble(true)?;
+        Ok(sim)
+    }
+
+    fn set_rule(&mut self, h: f64, rule: Rule) -> Result<(), EmtError> {
+        for c in self.circuit.comps.iter_mut() {
+            c.set_step(h, rule)?;
+        }
+        Ok(())
+    }
+
+    /// Stamps every component and factors (`analyse`: redo the symbolic analysis).
+    fn assemble(&mut self, analyse: bool) -> Result<(), EmtError> {
+        let n = self.circuit.n_nodes();
+        self.full.clear();
+        for c in &self.circuit.comps {
+            c.stamp_matrix(&mut self.full);
+        }
+        self.reduced.clear();
+        for d in &mut self.driven {
+            d.entries.clear();
+        }
+        for &(r, c, v) in self.full.entries() {
+            if r == GROUND || c == GROUND {
+                continue;
+            }
+            if let Some(di) = self.driven_of[r] {
+                self.driven[di].entries.push((c, v));
+                continue;
+            }
+            self.reduced.push(r - 1, c - 1, v);
+        }
+        for i in 1..=n {
+            let d = if self.driven_of[i].is_some() {
+                1.0
+            } else {
+                0.0
+            };
+            self.reduced.push(i - 1, i - 1, d);
+        }
+        if analyse || self.sym.n() != n {
+            self.sym = Symbolic::analyse(n, self.reduced.pattern());
+        }
+        let res = match Lu::factor(&self.sym, &self.reduced) {
+            Err(SparseError::NotInPattern { .. }) => {
+                self.sym = Symbolic::analyse(n, self.reduced.pattern());
+                Lu::factor(&self.sym, &self.reduced)
+            }
+            r => r,
+        };
+        self.lu = res.map_err(|e| self.sparse_error(e))?;
+        self.refactors += 1;
+        Ok(())
+    }
+
+    fn sparse_error(&self, e: SparseError) -> EmtError {
+        let idx = match e {
+            SparseError::ZeroPivot { index, .. } => index,
+            SparseError::NotInPattern { row, .. } | SparseError::NotFinite { row, .. } => row,
+        };
+        EmtError::Singular {
+            node: self.circuit.node_name(idx + 1),
+        }
+    }
+
+    /// One solution over `[t, t + h]` with the present factorisation.
+    fn advance(&mut self, t: f64, h: f64) -> Result<(), EmtError> {
+        let t1 = t + h;
+        self.rhs.iter_mut().for_each(|x| *x = 0.0);
+        for c in &self.circuit.comps {
+            c.stamp_rhs(t1, &mut self.rhs);
+        }
+        if !self.driven.is_empty() {
+            for d in &mut self.driven {
+                d.saved_rhs = self.rhs[d.node];
+            }
+            for &(k, _, _) in &self.driven_groups {
+                self.circuit.comps[k].stamp_driven(t1, &mut self.rhs);
+            }
+        }
+        self.lu.solve_with_work(&mut self.rhs[1..], &mut self.work);
+        self.rhs[0] = 0.0;
+        std::mem::swap(&mut self.v, &mut self.rhs);
+        if let Some(bad) = self.v.iter().position(|x| !x.is_finite()) {
+            return Err(EmtError::NotFinite {
+                node: self.circuit.node_name(bad),
+                t: t1,
+            });
+        }
+        if !self.driven.is_empty() {
+            for (j, d) in self.driven.iter().enumerate() {
+                let s: f64 = d.entries.iter().map(|&(c, g)| g * self.v[c]).sum();
+                self.driven_i[j] = s - d.saved_rhs;
+            }
+            for &(k, s, m) in &self.driven_groups {
+                self.circuit.comps[k].set_driven_currents(&self.driven_i[s..s + m]);
+            }
+        }
+        for c in self.circuit.comps.iter_mut() {
+            c.update(t1, &self.v);
+        }
+        self.t_now = t1;
+        Ok(())
+    }
+
+    /// Advances one step `dt`.
+    pub fn step(&mut self) -> Result<(), EmtError> {
+        let t = self.time();
+        let mut disc = false;
+        for &k in &self.switching {
+            disc |= self.circuit.comps[k].discontinuity(t);
+        }
+        if disc {
+            let h = 0.5 * self.dt;
+            self.set_rule(h, Rule::BackwardEuler)?;
+            self.assemble(false)?;
+            self.advance(t, h)?;
+            self.advance(t + h, h)?;
+            self.set_rule(self.dt, Rule::Trapezoidal)?;
+            self.assemble(false)?;
+            self.damped_steps += 1;
+        } else {
+            self.advance(t, self.dt)?;
+        }
+        self.steps += 1;
+        self.t_now = self.time();
+        Ok(())
+    }
+
+    /// Steps until the time reaches `t_end` (to within half a step).
+    pub fn run_until(&mut self, t_end: f64) -> Result<(), EmtError> {
+        while self.time() < t_end - 0.5 * self.dt {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Restamps and refactors now (after changing a component's parameters directly).
+    pub fn refactor(&mut self) -> Result<(), EmtError> {
+        self.set_rule(self.dt, Rule::Trapezoidal)?;
+        self.assemble(false)
+    }
+
+    /// Present time, s.
+    pub fn time(&self) -> f64 {
+        self.t0 + self.steps as f64 * self.dt
+    }
+
+    /// Sets the present time (before stepping; sources use absolute time).
+    pub fn set_time(&mut self, t: f64) {
+        self.t0 = t - self.steps as f64 * self.dt;
+        self.t_now = t;
+    }
+
+    /// Integration step, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Numeric factorisations made (the first one included).
+    pub fn refactor_count(&self) -> u64 {
+        self.refactors
+    }
+
+    /// Steps taken with the critical damping adjustment.
+    pub fn damped_step_count(&self) -> u64 {
+        self.damped_steps
+    }
+
+    /// Node voltages, V (index 0 = ground).
+    pub fn voltages(&self) -> &[f64] {
+        &self.v
+    }
+
+    /// Voltage of node `i`, V.
+    pub fn voltage(&self, i: usize) -> f64 {
+        self.v[i]
+    }
+
+    /// The circuit (nodes and names).
+    pub fn circuit(&self) -> &Circuit {
+        &self.circuit
+    }
+
+    /// Stored off-diagonal entries of the L factor.
+    pub fn lu_nnz(&self) -> usize {
+        self.sym.nnz_l()
+    }
+
+    /// The component `id` as its concrete type.
+    pub fn component<T: Component>(&self, id: ComponentId) -> Option<&T> {
+        self.circuit.comps.get(id.0)?.as_any().downcast_ref::<T>()
+    }
+
+    /// The component `id` as its concrete type, mutably. Changing conductances this way
+    /// needs [`Simulation::refactor`]; breakers do it by themselves.
+    pub fn component_mut<T: Component>(&mut self, id: ComponentId) -> Option<&mut T> {
+        self.circuit
+            .comps
+            .get_mut(id.0)?
+            .as_any_mut()
+            .downcast_mut::<T>()
+    }
+
+    /// The component `id` as a trait object.
+    pub fn component_dyn(&self, id: ComponentId) -> &dyn Component {
+        self.circuit.comps[id.0].as_ref()
+    }
+
+    /// (node, current drawn out of it) of component `id` at the present state.
+    pub fn nodal_currents(&self, id: ComponentId) -> Vec<(usize, f64)> {
+        let mut out = Vec::new();
+        self.circuit.comps[id.0].nodal_currents(&self.v, &mut out);
+        out
+    }
+
+    /// Instantaneous power absorbed by component `id`, W.
+    pub fn absorbed_power(&self, id: ComponentId) -> f64 {
+        self.nodal_currents(id)
+            .iter()
+            .map(|&(n, i)| self.v[n] * i)
+            .sum()
+    }
+
+    /// Energy stored in every component, J.
+    pub fn stored_energy(&self) -> f64 {
+        self.circuit.comps.iter().map(|c| c.stored_energy()).sum()
+    }
+
+    /// Sets every state to the sinusoidal steady state of node phasors `v` (RMS,
+    /// node-indexed with `v[0] = 0`) at `frequency_hz`, at the present time.
+    pub fn set_state_from_phasor(
+        &mut self,
+        v: &[Complex64],
+        frequency_hz: f64,
+    ) -> Result<(), EmtError> {
+        if v.len() != self.v.len() {
+            return Err(EmtError::bad(
+                "simulation",
+                format!("{} phasors for {} nodes", v.len(), self.v.len()),
+            ));
+        }
+        let t = self.time();
+        let w = 2.0 * std::f64::consts::PI * frequency_hz;
+        for c in self.circuit.comps.iter_mut() {
+            c.set_state_from_phasor(v, frequency_hz, t)?;
+        }
+        for (x, p) in self.v.iter_mut().zip(v) {
+            *x = port::instantaneous(*p, w, t);
+        }
+        self.v[0] = 0.0;
+        Ok(())
+    }
+
+    /// Node phasors from a phasor power flow, in this simulation's node order: every
+    /// node `bus.k` that the power flow has gets its voltage, the others 0.
+    pub fn phasor_voltages(&self, pf: &PowerFlow) -> Vec<Complex64> {
+        let mut out = vec![Complex64::new(0.0, 0.0); self.v.len()];
+        for (i, o) in out.iter_mut().enumerate().skip(1) {
+            let (bus, k) = self.circuit.node_key(i);
+            if let Some(p) = pf.node_index(bus, k) {
+                *o = pf.voltages()[p];
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,170 @@
+//! Building an EMT circuit from a [`Network`], node for node as the phasor model does.
+//!
+//! Every element conductor lands on node `bus.k` (`k = 0`: ground), the same keys as
+//! [`crate::phasor::PowerFlow::node_index`], so a power-flow solution maps onto the EMT
+//! nodes by name ([`super::Simulation::phasor_voltages`]). Elements:
+//!
+//! - `Vsource`: a [`TheveninSource`] behind its sequence impedances, or an
+//!   [`IdealVoltageSource`] when both impedances are zero;
+//! - `Line`: a [`PiLine`] (a terminal that is open leaves its end on private nodes when the
+//!   line has shunt capacitance, otherwise the line carries no current and is left out);
+//! - `Transformer`: [`Transformer`] (taps as they stand: regulators at fixed taps);
+//! - `Load`: an [`ImpedanceLoad`] at rated voltage, whatever its model (constant-power
+//!   and constant-current loads are approximated by their rated-voltage impedance; a
+//!   caller who needs them exact replaces them by controlled current sources);
+//! - `Capacitor`: a [`ShuntCapacitor`].
+//!
+//! ```
+//! use plant::emt::{build::NetworkOptions, Circuit};
+//! use plant::network::Network;
+//! let mut c = Circuit::new();
+//! let map = c.add_network(&Network::new("empty"), &NetworkOptions::default()).unwrap();
+//! assert!(map.lines.is_empty());
+//! ```
+
+use super::elements::{
+    IdealVoltageSource, ImpedanceLoad, PiLine, ShuntCapacitor, TheveninSource, Waveform,
+};
+use super::transformer::{Transformer, TransformerOptions};
+use super::{Circuit, ComponentId, EmtError, GROUND};
+use crate::network::{Connection, Network};
+use crate::phasor::yprim;
+
+/// Options for [`Circuit::add_network`].
+#[derive(Debug, Clone, Default)]
+pub struct NetworkOptions {
+    /// Leave the network's voltage sources out (the caller adds its own).
+    pub skip_vsources: bool,
+    /// Load multiplier; `None`: the network's `load_mult`.
+    pub load_mult: Option<f64>,
+    /// Options for every transformer.
+    pub transformer: TransformerOptions,
+}
+
+/// Which component each network element became: (index in the network's list, id).
+#[derive(Debug, Clone, Default)]
+pub struct NetworkMap {
+    /// Voltage sources.
+    pub vsources: Vec<(usize, ComponentId)>,
+    /// Lines and switches.
+    pub lines: Vec<(usize, ComponentId)>,
+    /// Transformers.
+    pub transformers: Vec<(usize, ComponentId)>,
+    /// Loads.
+    pub loads: Vec<(usize, ComponentId)>,
+    /// Capacitors.
+    pub capacitors: Vec<(usize, ComponentId)>,
+}
+
+fn pad(given: &[u32], want: usize) -> Vec<u32> {
+    let mut v = given.to_vec();
+    while v.len() < want {
+        v.push(0);
+    }
+    v
+}
+
+impl Circuit {
+    /// Adds every enabled element of `net` (see the module docs).
+    pub fn add_network(
+        &mut self,
+        net: &Network,
+        opts: &NetworkOptions,
+    ) -> Result<NetworkMap, EmtError> {
+        let f = net.options.base_frequency_hz;
+        let mult = opts.load_mult.unwrap_or(net.options.load_mult);
+        let mut map = NetworkMap::default();
+        let nodes_of = |c: &mut Circuit, bus: &str, ks: &[u32]| -> Vec<usize> {
+            ks.iter().map(|&k| c.node(bus, k)).collect()
+        };
+        if !opts.skip_vsources {
+            for (i, vs) in net.vsources.iter().enumerate().filter(|(_, v)| v.enabled) {
+                let b1 = nodes_of(self, &vs.bus1.bus, &vs.bus1.nodes);
+                let b2 = nodes_of(self, &vs.bus2.bus, &vs.bus2.nodes);
+                let name = format!("Vsource.{}", vs.name);
+                if b1.len() != vs.phases || b2.len() != vs.phases {
+                    return Err(EmtError::bad(&name, "one node per phase on each terminal"));
+                }
+                let id = if vs.z1_ohm.norm() == 0.0 && vs.z0_ohm.norm() == 0.0 {
+                    if b2.iter().any(|&n| n != GROUND) {
+                        return Err(EmtError::BadTopology {
+                            component: name,
+                            reason: "an ideal source must have bus2 grounded".into(),
+                        });
+                    }
+                    let waves = yprim::vsource_emf(vs)
+                        .into_iter()
+                        .map(|e| Waveform::Sinusoid {
+                            rms: e,
+                            frequency_hz: vs.frequency_hz,
+                        })
+                        .collect();
+                    self.add(IdealVoltageSource::new(&name, &b1, waves)?)
+                } else {
+                    self.add(TheveninSource::from_vsource(vs, &b1, &b2)?)
+                };
+                map.vsources.push((i, id));
+            }
+        }
+        for (i, t) in net
+            .transformers
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.enabled)
+        {
+            let wn: Vec<Vec<usize>> = t
+                .windings
+                .iter()
+                .map(|w| {
+                    let want = yprim::winding_conductors(w, t.phases);
+                    let ks = pad(&w.terminal.nodes, want);
+                    nodes_of(self, &w.terminal.bus, &ks)
+                })
+                .collect();
+            let tr = Transformer::from_transformer(t, &wn, f, &opts.transformer)?;
+            map.transformers.push((i, self.add(tr)));
+        }
+        for (i, ln) in net.lines.iter().enumerate().filter(|(_, l)| l.enabled) {
+            if !ln.closed[0] && !ln.closed[1] {
+                continue;
+            }
+            let has_c =
+                (0..ln.phases).any(|a| (0..ln.phases).any(|b| ln.c_f_per_m.get(a, b) != 0.0));
+            if (!ln.closed[0] || !ln.closed[1]) && !has_c {
+                continue;
+            }
+            let name = format!("Line.{}", ln.name);
+            let mut ends = Vec::new();
+            for (t, term) in [&ln.bus1, &ln.bus2].into_iter().enumerate() {
+                if term.nodes.len() != ln.phases {
+                    return Err(EmtError::bad(&name, "one node per phase on each terminal"));
+                }
+                if ln.closed[t] {
+                    ends.push(nodes_of(self, &term.bus, &term.nodes));
+                } else {
+                    ends.push((0..ln.phases).map(|_| self.internal_node(&name)).collect());
+                }
+            }
+            let pl = PiLine::from_line(ln, &ends[0], &ends[1])?;
+            map.lines.push((i, self.add(pl)));
+        }
+        for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
+            let want = match (ld.conn, ld.phases) {
+                (Connection::Wye, p) => p + 1,
+                (Connection::Delta, 1) => 2,
+                (Connection::Delta, p) => p,
+            };
+            let ks = pad(&ld.bus1.nodes, want);
+            let nodes = nodes_of(self, &ld.bus1.bus, &ks);
+            let l = ImpedanceLoad::from_load(ld, &nodes, mult, f)?;
+            map.loads.push((i, self.add(l)));
+        }
+        for (i, cp) in net.capacitors.iter().enumerate().filter(|(_, c)| c.enabled) {
+            let b1 = nodes_of(self, &cp.bus1.bus, &cp.bus1.nodes);
+            let b2 = nodes_of(self, &cp.bus2.bus, &cp.bus2.nodes);
+            let c = ShuntCapacitor::from_capacitor(cp, &b1, &b2, f)?;
+            map.capacitors.push((i, self.add(c)));
+        }
+        Ok(map)
+    }
+}

@@ -1,0 +1,718 @@
+//! Companion models shared by every component: a multiport R-L, a multiport C and a
+//! multiport conductance, each seen by the network through an incidence matrix `K`.
+//!
+//! A port set has `nb` branch quantities and touches `m` nodes. Its branch voltages are
+//! `v_B = K v_N + e` (`K` is `nb x m`, `e` an optional series EMF), and the current it
+//! draws out of node `j` is `(K^T i_B)_j`. With `K = [I, -I]` this is an ordinary set of
+//! coupled branches between two conductor groups; a transformer's winding set uses
+//! `K = A D^-1` (see [`super::transformer`]).
+//!
+//! Discretisation, theta rule (theta = 1/2 trapezoidal, theta = 1 backward Euler), step h:
+//!
+//! - R-L: `v_B = R i + L di/dt` gives `(L/h + theta R) i' = theta v_B' + (1-theta) v_B +
+//!   (L/h - (1-theta) R) i`, i.e. `i' = G v_B' + I_h` with `A = (L/h + theta R)^-1`,
+//!   `G = theta A`, `I_h = (1-theta) A v_B + A (L/h - (1-theta) R) i`.
+//! - C: `i = C dv_B/dt` gives `i' = G v_B' + I_h` with `G = C/(theta h)`,
+//!   `I_h = -G v_B - ((1-theta)/theta) i`.
+//! - G: `i = G v_B`, no state.
+//!
+//! The nodal stamp is `K^T G K`; the right-hand side gets `-K^T (G e' + I_h)`. Everything
+//! that does not depend on the new solution is computed in `update`/`refresh`, so a step
+//! costs `m` additions in `stamp_rhs` and `O(nb m + nb^2)` in `update`.
+
+use crate::linalg::CMat;
+use crate::sparse::Triplets;
+use num_complex::Complex64;
+use std::f64::consts::SQRT_2;
+
+/// Largest number of branch quantities in one port set (stack scratch in the hot loop).
+pub const MAX_BRANCHES: usize = 12;
+
+/// Integration rule of the companion models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rule {
+    /// Trapezoidal (theta = 1/2): second order, A-stable, no numerical damping.
+    Trapezoidal,
+    /// Backward Euler (theta = 1): first order, L-stable; used for the two half steps
+    /// after a discontinuity (critical damping adjustment).
+    BackwardEuler,
+}
+
+impl Rule {
+    /// The theta of the rule.
+    pub fn theta(self) -> f64 {
+        match self {
+            Rule::Trapezoidal => 0.5,
+            Rule::BackwardEuler => 1.0,
+        }
+    }
+}
+
+/// Instantaneous value of an RMS phasor at angular frequency `w` and time `t`:
+/// `sqrt(2) Re(X e^{j w t})`.
+pub fn instantaneous(x: Complex64, w: f64, t: f64) -> f64 {
+    SQRT_2 * (x * Complex64::from_polar(1.0, w * t)).re
+}
+
+/// Inverse of a small real matrix (row-major, order n); `None` if singular.
+pub fn real_inverse(a: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut c = CMat::zeros(n);
+    for i in 0..n {
+        for j in 0..n {
+            c.set(i, j, Complex64::new(a[i * n + j], 0.0));
+        }
+    }
+    let inv = c.inverse()?;
+    let mut out = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            out[i * n + j] = inv.get(i, j).re;
+        }
+    }
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// `y = M x`, M row-major r x c.
+fn matvec(m: &[f64], r: usize, c: usize, x: &[f64], y: &mut [f64]) {
+    for i in 0..r {
+        let row = &m[i * c..(i + 1) * c];
+        y[i] = row.iter().zip(x).map(|(a, b)| a * b).sum();
+    }
+}
+
+/// `K^T G K` (m x m) for K nb x m and G nb x nb.
+fn congruence(k: &[f64], g: &[f64], nb: usize, m: usize) -> Vec<f64> {
+    let mut gk = vec![0.0; nb * m];
+    for i in 0..nb {
+        for j in 0..m {
+            gk[i * m + j] = (0..nb).map(|p| g[i * nb + p] * k[p * m + j]).sum();
+        }
+    }
+    let mut out = vec![0.0; m * m];
+    for a in 0..m {
+        for b in 0..m {
+            out[a * m + b] = (0..nb).map(|i| k[i * m + a] * gk[i * m + b]).sum();
+        }
+    }
+    out
+}
+
+/// Stamps a dense m x m nodal block over `nodes` (node 0, ground, included: the engine
+/// drops its row and column).
+fn stamp_block(g: &mut Triplets<f64>, nodes: &[usize], block: &[f64]) {
+    let m = nodes.len();
+    for a in 0..m {
+        for b in 0..m {
+            let v = block[a * m + b];
+            if v != 0.0 {
+                g.push(nodes[a], nodes[b], v);
+            }
+        }
+    }
+}
+
+/// Branch phasors `K V + E` of a port set from node phasors.
+fn branch_phasors(
+    k: &[f64],
+    nb: usize,
+    nodes: &[usize],
+    v: &[Complex64],
+    emf: Option<&[Complex64]>,
+) -> Vec<Complex64> {
+    let m = nodes.len();
+    (0..nb)
+        .map(|i| {
+            let kv: Complex64 = (0..m).map(|j| v[nodes[j]] * k[i * m + j]).sum();
+            kv + emf.map_or(Complex64::new(0.0, 0.0), |e| e[i])
+        })
+        .collect()
+}
+
+/// Builds the incidence `[I, -I]` of `n` branches from group `a` to group `b` (m = 2n).
+pub fn series_incidence(n: usize) -> Vec<f64> {
+    let m = 2 * n;
+    let mut k = vec![0.0; n * m];
+    for i in 0..n {
+        k[i * m + i] = 1.0;
+        k[i * m + n + i] = -1.0;
+    }
+    k
+}
+
+/// A multiport R-L with optional series EMF (see the module docs).
+#[derive(Debug, Clone)]
+pub struct RlPort {
+    nb: usize,
+    nodes: Vec<usize>,
+    k: Vec<f64>,
+    r: Vec<f64>,
+    l: Vec<f64>,
+    g: Vec<f64>,
+    h1: Vec<f64>,
+    h2: Vec<f64>,
+    gn: Vec<f64>,
+    /// Branch currents, A (or port units).
+    pub(crate) i: Vec<f64>,
+    /// Branch voltages including the EMF, V.
+    pub(crate) vb: Vec<f64>,
+    /// EMF for the coming step.
+    pub(crate) emf_next: Vec<f64>,
+    hist: Vec<f64>,
+    nsrc: Vec<f64>,
+}
+
+impl RlPort {
+    /// A port set over `nodes` with incidence `k` (nb x m, row-major) and R, L (nb x nb).
+    /// Returns `None` when the sizes disagree or `nb > MAX_BRANCHES`.
+    pub fn new(nodes: Vec<usize>, k: Vec<f64>, r: Vec<f64>, l: Vec<f64>) -> Option<Self> {
+        let m = nodes.len();
+        if m == 0 || (k.len() / m) * m != k.len() {
+            return None;
+        }
+        let nb = k.len() / m;
+        if nb == 0 || nb > MAX_BRANCHES || r.len() != nb * nb || l.len() != nb * nb {
+            return None;
+        }
+        if r.iter().chain(&l).any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(Self {
+            nb,
+            nodes,
+            k,
+            r,
+            l,
+            g: vec![0.0; nb * nb],
+            h1: vec![0.0; nb * nb],
+            h2: vec![0.0; nb * nb],
+            gn: vec![0.0; m * m],
+            i: vec![0.0; nb],
+            vb: vec![0.0; nb],
+            emf_next: vec![0.0; nb],
+            hist: vec![0.0; nb],
+            nsrc: vec![0.0; m],
+        })
+    }
+
+    /// Number of branch quantities.
+    pub fn nb(&self) -> usize {
+        self.nb
+    }
+
+    /// Nodes touched.
+    pub fn nodes(&self) -> &[usize] {
+        &self.nodes
+    }
+
+    /// Recomputes the companion coefficients for step `h` and `rule`; `None` when
+    /// `L/h + theta R` is singular.
+    pub fn set_step(&mut self, h: f64, rule: Rule) -> Option<()> {
+        let nb = self.nb;
+        let th = rule.theta();
+        let m: Vec<f64> = (0..nb * nb)
+            .map(|p| self.l[p] / h + th * self.r[p])
+            .collect();
+        let a = real_inverse(&m, nb)?;
+        let b: Vec<f64> = (0..nb * nb)
+            .map(|p| self.l[p] / h - (1.0 - th) * self.r[p])
+            .collect();
+        for p in 0..nb * nb {
+            self.g[p] = th * a[p];
+            self.h1[p] = (1.0 - th) * a[p];
+            self.h2[p] = (0..nb)
+                .map(|q| a[(p / nb) * nb + q] * b[q * nb + p % nb])
+                .sum();
+        }
+        self.gn = congruence(&self.k, &self.g, nb, self.nodes.len());
+        self.refresh();
+        Some(())
+    }
+
+    /// Recomputes the history source from the stored state and `emf_next`.
+    pub fn refresh(&mut self) {
+        let nb = self.nb;
+        let m = self.nodes.len();
+        let mut t1 = [0.0; MAX_BRANCHES];
+        let mut t2 = [0.0; MAX_BRANCHES];
+        matvec(&self.h1, nb, nb, &self.vb, &mut t1[..nb]);
+        matvec(&self.h2, nb, nb, &self.i, &mut t2[..nb]);
+        for p in 0..nb {
+            self.hist[p] = t1[p] + t2[p];
+        }
+        matvec(&self.g, nb, nb, &self.emf_next, &mut t1[..nb]);
+        for p in 0..nb {
+            t1[p] += self.hist[p];
+        }
+        for j in 0..m {
+            self.nsrc[j] = (0..nb).map(|p| self.k[p * m + j] * t1[p]).sum();
+        }
+    }
+
+    /// Sets the EMF of the coming step and refreshes the history source.
+    pub fn set_emf(&mut self, e: &[f64]) {
+        self.emf_next.copy_from_slice(e);
+        self.refresh();
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        stamp_block(g, &self.nodes, &self.gn);
+    }
+
+    /// History current stamp.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for (&n, &s) in self.nodes.iter().zip(&self.nsrc) {
+            rhs[n] -= s;
+        }
+    }
+
+    /// New state from the solution `v`; the history is refreshed with the same EMF.
+    pub fn update(&mut self, v: &[f64]) {
+        self.advance_state(v);
+        self.refresh();
+    }
+
+    /// New state from the solution `v`, then the EMF of the coming step `e`.
+    pub fn update_with_emf(&mut self, v: &[f64], e: &[f64]) {
+        self.advance_state(v);
+        self.emf_next.copy_from_slice(e);
+        self.refresh();
+    }
+
+    fn advance_state(&mut self, v: &[f64]) {
+        let nb = self.nb;
+        let m = self.nodes.len();
+        let mut kv = [0.0; MAX_BRANCHES];
+        for p in 0..nb {
+            kv[p] = (0..m)
+                .map(|j| self.k[p * m + j] * v[self.nodes[j]])
+                .sum::<f64>()
+                + self.emf_next[p];
+        }
+        let mut gi = [0.0; MAX_BRANCHES];
+        matvec(&self.g, nb, nb, &kv[..nb], &mut gi[..nb]);
+        for p in 0..nb {
+            self.i[p] = gi[p] + self.hist[p];
+            self.vb[p] = kv[p];
+        }
+    }
+
+    /// Sets the state to the sinusoidal steady state of node phasors `v` (RMS, indexed
+    /// by node) and EMF phasors `emf`, at angular frequency `w` and time `t`; returns the
+    /// branch current phasors. `emf_next` is left to the caller.
+    pub fn set_phasor_state(
+        &mut self,
+        v: &[Complex64],
+        emf: Option<&[Complex64]>,
+        w: f64,
+        t: f64,
+    ) -> Option<Vec<Complex64>> {
+        let nb = self.nb;
+        let vb = branch_phasors(&self.k, nb, &self.nodes, v, emf);
+        let mut z = CMat::zeros(nb);
+        for a in 0..nb {
+            for b in 0..nb {
+                z.set(
+                    a,
+                    b,
+                    Complex64::new(self.r[a * nb + b], w * self.l[a * nb + b]),
+                );
+            }
+        }
+        let ib = z.inverse()?.mul_vec(&vb);
+        for p in 0..nb {
+            self.vb[p] = instantaneous(vb[p], w, t);
+            self.i[p] = instantaneous(ib[p], w, t);
+        }
+        self.refresh();
+        Some(ib)
+    }
+
+    /// Sets branch currents and voltages directly.
+    pub fn set_state(&mut self, i: &[f64], vb: &[f64]) {
+        self.i.copy_from_slice(i);
+        self.vb.copy_from_slice(vb);
+        self.refresh();
+    }
+
+    /// Magnetic energy `i^T L i / 2`, J.
+    pub fn energy(&self) -> f64 {
+        let nb = self.nb;
+        let mut e = 0.0;
+        for a in 0..nb {
+            for b in 0..nb {
+                e += self.i[a] * self.l[a * nb + b] * self.i[b];
+            }
+        }
+        0.5 * e
+    }
+
+    /// Power dissipated in R, `i^T R i`, W.
+    pub fn loss(&self) -> f64 {
+        let nb = self.nb;
+        let mut e = 0.0;
+        for a in 0..nb {
+            for b in 0..nb {
+                e += self.i[a] * self.r[a * nb + b] * self.i[b];
+            }
+        }
+        e
+    }
+
+    /// Appends (node, current drawn out of the node) for every node.
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        let m = self.nodes.len();
+        for j in 0..m {
+            let c: f64 = (0..self.nb).map(|p| self.k[p * m + j] * self.i[p]).sum();
+            out.push((self.nodes[j], c));
+        }
+    }
+
+    /// Branch currents.
+    pub fn currents(&self) -> &[f64] {
+        &self.i
+    }
+
+    /// Branch voltages (with the EMF) at the last solution.
+    pub fn branch_voltages(&self) -> &[f64] {
+        &self.vb
+    }
+}
+
+/// A multiport capacitance (see the module docs).
+#[derive(Debug, Clone)]
+pub struct CPort {
+    nb: usize,
+    nodes: Vec<usize>,
+    k: Vec<f64>,
+    c: Vec<f64>,
+    g: Vec<f64>,
+    gn: Vec<f64>,
+    ratio: f64,
+    i: Vec<f64>,
+    vb: Vec<f64>,
+    nsrc: Vec<f64>,
+}
+
+impl CPort {
+    /// A capacitance port set over `nodes` with incidence `k` and C (nb x nb), F.
+    pub fn new(nodes: Vec<usize>, k: Vec<f64>, c: Vec<f64>) -> Option<Self> {
+        let m = nodes.len();
+        if m == 0 || (k.len() / m) * m != k.len() {
+            return None;
+        }
+        let nb = k.len() / m;
+        if nb == 0 || nb > MAX_BRANCHES || c.len() != nb * nb || c.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some(Self {
+            nb,
+            nodes,
+            k,
+            c,
+            g: vec![0.0; nb * nb],
+            gn: vec![0.0; m * m],
+            ratio: 1.0,
+            i: vec![0.0; nb],
+            vb: vec![0.0; nb],
+            nsrc: vec![0.0; m],
+        })
+    }
+
+    /// Companion coefficients for step `h` and `rule`.
+    pub fn set_step(&mut self, h: f64, rule: Rule) {
+        let th = rule.theta();
+        for p in 0..self.nb * self.nb {
+            self.g[p] = self.c[p] / (th * h);
+        }
+        self.ratio = (1.0 - th) / th;
+        self.gn = congruence(&self.k, &self.g, self.nb, self.nodes.len());
+        self.refresh();
+    }
+
+    fn refresh(&mut self) {
+        let nb = self.nb;
+        let m = self.nodes.len();
+        let mut gv = [0.0; MAX_BRANCHES];
+        matvec(&self.g, nb, nb, &self.vb, &mut gv[..nb]);
+        let mut hist = [0.0; MAX_BRANCHES];
+        for p in 0..nb {
+            hist[p] = -gv[p] - self.ratio * self.i[p];
+        }
+        for j in 0..m {
+            self.nsrc[j] = (0..nb).map(|p| self.k[p * m + j] * hist[p]).sum();
+        }
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        stamp_block(g, &self.nodes, &self.gn);
+    }
+
+    /// History current stamp.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for (&n, &s) in self.nodes.iter().zip(&self.nsrc) {
+            rhs[n] -= s;
+        }
+    }
+
+    /// New state from the solution `v`.
+    pub fn update(&mut self, v: &[f64]) {
+        let nb = self.nb;
+        let m = self.nodes.len();
+        let mut kv = [0.0; MAX_BRANCHES];
+        for p in 0..nb {
+            kv[p] = (0..m).map(|j| self.k[p * m + j] * v[self.nodes[j]]).sum();
+        }
+        let mut gv = [0.0; MAX_BRANCHES];
+        let mut gv0 = [0.0; MAX_BRANCHES];
+        matvec(&self.g, nb, nb, &kv[..nb], &mut gv[..nb]);
+        matvec(&self.g, nb, nb, &self.vb, &mut gv0[..nb]);
+        for p in 0..nb {
+            self.i[p] = gv[p] - gv0[p] - self.ratio * self.i[p];
+            self.vb[p] = kv[p];
+        }
+        self.refresh();
+    }
+
+    /// Sinusoidal steady state of node phasors `v` at `w`, time `t`.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
+        let nb = self.nb;
+        let vb = branch_phasors(&self.k, nb, &self.nodes, v, None);
+        for p in 0..nb {
+            let ip: Complex64 = (0..nb)
+                .map(|q| Complex64::new(0.0, w * self.c[p * nb + q]) * vb[q])
+                .sum();
+            self.vb[p] = instantaneous(vb[p], w, t);
+            self.i[p] = instantaneous(ip, w, t);
+        }
+        self.refresh();
+    }
+
+    /// Electric energy `v^T C v / 2`, J.
+    pub fn energy(&self) -> f64 {
+        let nb = self.nb;
+        let mut e = 0.0;
+        for a in 0..nb {
+            for b in 0..nb {
+                e += self.vb[a] * self.c[a * nb + b] * self.vb[b];
+            }
+        }
+        0.5 * e
+    }
+
+    /// Appends (node, current drawn out of the node).
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        let m = self.nodes.len();
+        for j in 0..m {
+            let c: f64 = (0..self.nb).map(|p| self.k[p * m + j] * self.i[p]).sum();
+            out.push((self.nodes[j], c));
+        }
+    }
+
+    /// Branch currents.
+    pub fn currents(&self) -> &[f64] {
+        &self.i
+    }
+
+    /// Branch voltages.
+    pub fn branch_voltages(&self) -> &[f64] {
+        &self.vb
+    }
+}
+
+/// A multiport conductance `i_B = G K v` (no state).
+#[derive(Debug, Clone)]
+pub struct GPort {
+    nb: usize,
+    nodes: Vec<usize>,
+    k: Vec<f64>,
+    g: Vec<f64>,
+    gn: Vec<f64>,
+}
+
+impl GPort {
+    /// A conductance port set over `nodes` with incidence `k` and G (nb x nb), S.
+    pub fn new(nodes: Vec<usize>, k: Vec<f64>, g: Vec<f64>) -> Option<Self> {
+        let m = nodes.len();
+        if m == 0 || (k.len() / m) * m != k.len() {
+            return None;
+        }
+        let nb = k.len() / m;
+        if nb == 0 || nb > MAX_BRANCHES || g.len() != nb * nb || g.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let gn = congruence(&k, &g, nb, m);
+        Some(Self {
+            nb,
+            nodes,
+            k,
+            g,
+            gn,
+        })
+    }
+
+    /// Replaces the conductance matrix (a switch operating).
+    pub fn set_g(&mut self, g: &[f64]) {
+        self.g.copy_from_slice(g);
+        self.gn = congruence(&self.k, &self.g, self.nb, self.nodes.len());
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        stamp_block(g, &self.nodes, &self.gn);
+    }
+
+    /// Branch currents at node voltages `v`.
+    pub fn branch_currents(&self, v: &[f64], out: &mut [f64]) {
+        let m = self.nodes.len();
+        let mut kv = [0.0; MAX_BRANCHES];
+        for p in 0..self.nb {
+            kv[p] = (0..m).map(|j| self.k[p * m + j] * v[self.nodes[j]]).sum();
+        }
+        matvec(&self.g, self.nb, self.nb, &kv[..self.nb], out);
+    }
+
+    /// Appends (node, current drawn out of the node) at node voltages `v`.
+    pub fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
+        let m = self.nodes.len();
+        for a in 0..m {
+            let c: f64 = (0..m).map(|b| self.gn[a * m + b] * v[self.nodes[b]]).sum();
+            out.push((self.nodes[a], c));
+        }
+    }
+
+    /// Power dissipated at node voltages `v`, W.
+    pub fn loss(&self, v: &[f64]) -> f64 {
+        let m = self.nodes.len();
+        let mut p = 0.0;
+        for a in 0..m {
+            for b in 0..m {
+                p += v[self.nodes[a]] * self.gn[a * m + b] * v[self.nodes[b]];
+            }
+        }
+        p
+    }
+
+    /// Number of branches.
+    pub fn nb(&self) -> usize {
+        self.nb
+    }
+}
+
+/// Any of the three port kinds.
+#[derive(Debug, Clone)]
+pub enum AnyPort {
+    /// R-L.
+    Rl(RlPort),
+    /// C.
+    C(CPort),
+    /// G.
+    G(GPort),
+}
+
+/// A list of ports acting as one component (no EMFs).
+#[derive(Debug, Clone, Default)]
+pub struct PortSet {
+    /// The ports.
+    pub ports: Vec<AnyPort>,
+}
+
+impl PortSet {
+    /// Companion coefficients for all ports; `None` if an R-L port is singular.
+    pub fn set_step(&mut self, h: f64, rule: Rule) -> Option<()> {
+        for p in &mut self.ports {
+            match p {
+                AnyPort::Rl(x) => x.set_step(h, rule)?,
+                AnyPort::C(x) => x.set_step(h, rule),
+                AnyPort::G(_) => {}
+            }
+        }
+        Some(())
+    }
+
+    /// Conductance stamps.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        for p in &self.ports {
+            match p {
+                AnyPort::Rl(x) => x.stamp_matrix(g),
+                AnyPort::C(x) => x.stamp_matrix(g),
+                AnyPort::G(x) => x.stamp_matrix(g),
+            }
+        }
+    }
+
+    /// History stamps.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for p in &self.ports {
+            match p {
+                AnyPort::Rl(x) => x.stamp_rhs(rhs),
+                AnyPort::C(x) => x.stamp_rhs(rhs),
+                AnyPort::G(_) => {}
+            }
+        }
+    }
+
+    /// State updates.
+    pub fn update(&mut self, v: &[f64]) {
+        for p in &mut self.ports {
+            match p {
+                AnyPort::Rl(x) => x.update(v),
+                AnyPort::C(x) => x.update(v),
+                AnyPort::G(_) => {}
+            }
+        }
+    }
+
+    /// Sinusoidal steady state of node phasors `v`; `None` if an impedance is singular.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) -> Option<()> {
+        for p in &mut self.ports {
+            match p {
+                AnyPort::Rl(x) => {
+                    x.set_phasor_state(v, None, w, t)?;
+                }
+                AnyPort::C(x) => x.set_phasor_state(v, w, t),
+                AnyPort::G(_) => {}
+            }
+        }
+        Some(())
+    }
+
+    /// (node, current drawn out of it) of every port.
+    pub fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
+        for p in &self.ports {
+            match p {
+                AnyPort::Rl(x) => x.nodal_currents(out),
+                AnyPort::C(x) => x.nodal_currents(out),
+                AnyPort::G(x) => x.nodal_currents(v, out),
+            }
+        }
+    }
+
+    /// Stored energy, J.
+    pub fn energy(&self) -> f64 {
+        self.ports
+            .iter()
+            .map(|p| match p {
+                AnyPort::Rl(x) => x.energy(),
+                AnyPort::C(x) => x.energy(),
+                AnyPort::G(_) => 0.0,
+            })
+            .sum()
+    }
+
+    /// Power dissipated, W.
+    pub fn loss(&self, v: &[f64]) -> f64 {
+        self.ports
+            .iter()
+            .map(|p| match p {
+                AnyPort::Rl(x) => x.loss(),
+                AnyPort::C(_) => 0.0,
+                AnyPort::G(x) => x.loss(v),
+            })
+            .sum()
+    }
+}
