@@ -27,6 +27,43 @@ pub enum RawCommand {
         #[arg(long)]
         tolerance_pu: Option<f64>,
     },
+    /// PUF-VUF curves of the scenario's plant (paper Fig. 5): curves.csv and curves.svg.
+    Curves {
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Sweep the three configurations (Y-Yg, Y-Yg+GT, Delta-Yg) on the same feeder.
+        #[arg(long)]
+        all_configs: bool,
+    },
+    /// Power-unbalance limit tables and the sequence model: limits.csv and limits.json.
+    Table {
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Tabulate the three configurations (Y-Yg, Y-Yg+GT, Delta-Yg).
+        #[arg(long)]
+        all_configs: bool,
+    },
+    /// Calibrates the three-limb zero-sequence magnetising reactance on one published
+    /// point: the PUF at which the calibration curve reaches the VUF limit.
+    Calibrate {
+        /// Scenario file (TOML); its transformer is taken as Y-Yg without grounding.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Target PUF (the paper: 0.30).
+        #[arg(long, default_value_t = 0.30)]
+        puf: f64,
+        /// VUF limit, % (the paper: 3).
+        #[arg(long, default_value_t = 3.0)]
+        vuf_pct: f64,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -68,6 +105,53 @@ pub enum Config {
     Powerflow(PowerflowConfig),
     /// `gfems bench powerflow`.
     BenchPowerflow(BenchPowerflowConfig),
+    /// `gfems curves` / `gfems table`.
+    Limits(LimitsConfig),
+    /// `gfems calibrate`.
+    Calibrate(CalibrateConfig),
+}
+
+/// Which outputs a limits run writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LimitsOutput {
+    /// curves.csv and curves.svg.
+    Curves,
+    /// limits.csv and limits.json.
+    Table,
+}
+
+/// Checked `curves`/`table` arguments.
+#[derive(Debug)]
+pub struct LimitsConfig {
+    /// The scenario, read and checked.
+    pub scenario: ems::scenario::Scenario,
+    /// Output directory (exists or was created).
+    pub out: PathBuf,
+    /// All three configurations.
+    pub all_configs: bool,
+    /// What to write.
+    pub output: LimitsOutput,
+}
+
+/// Checked `calibrate` arguments.
+#[derive(Debug)]
+pub struct CalibrateConfig {
+    /// The scenario.
+    pub scenario: ems::scenario::Scenario,
+    /// Target PUF, in (0, 1).
+    pub puf: f64,
+    /// VUF limit, ratio, in (0, 0.2).
+    pub vuf: f64,
+}
+
+fn read_scenario(path: &std::path::Path) -> Result<ems::scenario::Scenario> {
+    check_input(path)?;
+    Ok(ems::scenario::Scenario::from_file(path)?)
+}
+
+fn make_out_dir(out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| anyhow::anyhow!("cannot create output directory {}: {e}", out.display()))
 }
 
 /// Checked `powerflow` arguments.
@@ -128,6 +212,7 @@ fn check_tolerance(t: f64) -> Result<()> {
 impl Config {
     /// Checks raw arguments.
     pub fn from_raw(raw: RawArgs) -> Result<Self> {
+        let is_curves = matches!(raw.command, RawCommand::Curves { .. });
         Ok(match raw.command {
             RawCommand::Powerflow {
                 master,
@@ -145,6 +230,48 @@ impl Config {
                     master,
                     voltages,
                     tolerance_pu,
+                })
+            }
+            RawCommand::Curves {
+                scenario,
+                out,
+                all_configs,
+            }
+            | RawCommand::Table {
+                scenario,
+                out,
+                all_configs,
+            } => {
+                let output = if is_curves {
+                    LimitsOutput::Curves
+                } else {
+                    LimitsOutput::Table
+                };
+                let scenario = read_scenario(&scenario)?;
+                make_out_dir(&out)?;
+                Config::Limits(LimitsConfig {
+                    scenario,
+                    out,
+                    all_configs,
+                    output,
+                })
+            }
+            RawCommand::Calibrate {
+                scenario,
+                puf,
+                vuf_pct,
+            } => {
+                let scenario = read_scenario(&scenario)?;
+                if !(puf > 0.0 && puf < 1.0) {
+                    bail!("--puf must be in (0, 1), got {puf}");
+                }
+                if !(vuf_pct > 0.0 && vuf_pct < 20.0) {
+                    bail!("--vuf-pct must be in (0, 20), got {vuf_pct}");
+                }
+                Config::Calibrate(CalibrateConfig {
+                    scenario,
+                    puf,
+                    vuf: vuf_pct / 100.0,
                 })
             }
             RawCommand::Bench {

@@ -1,6 +1,8 @@
 //! The subcommands, run on a checked [`Config`].
 
-use crate::cli::{BenchPowerflowConfig, Config, PowerflowConfig};
+use crate::cli::{
+    BenchPowerflowConfig, CalibrateConfig, Config, LimitsConfig, LimitsOutput, PowerflowConfig,
+};
 use anyhow::{Context, Result};
 use num_complex::Complex64;
 use plant::network::ControlMode;
@@ -14,7 +16,109 @@ pub fn run(config: Config) -> Result<()> {
     match config {
         Config::Powerflow(c) => powerflow(&c),
         Config::BenchPowerflow(c) => bench_powerflow(&c),
+        Config::Limits(c) => limits(&c),
+        Config::Calibrate(c) => calibrate(&c),
     }
+}
+
+/// Writes `text` to `path` atomically (temporary file in the same directory, renamed).
+pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn limits(c: &LimitsConfig) -> Result<()> {
+    use plant::unbalance::{NetworkKind, SweepSettings};
+    let settings = SweepSettings::default();
+    let t0 = Instant::now();
+    let configs = if c.all_configs {
+        ems::limits::paper_configs(&c.scenario)
+    } else {
+        vec![c.scenario.clone()]
+    };
+    eprintln!(
+        "gfems: sweeping {} configuration(s) of {} on {} thread(s)",
+        configs.len(),
+        c.scenario.name,
+        rayon_threads()
+    );
+    let results = ems::limits::analyse_all(&c.scenario, &configs, &settings)?;
+    let points: usize = results.iter().map(|r| r.pcc.len() + r.feeder.len()).sum();
+    match c.output {
+        LimitsOutput::Curves => {
+            write_atomic(
+                &c.out.join("curves.csv"),
+                &ems::limits::curves_csv(&results),
+            )?;
+            write_atomic(
+                &c.out.join("curves.svg"),
+                &ems::limits::curves_svg(&results, NetworkKind::Feeder),
+            )?;
+            write_atomic(
+                &c.out.join("curves_pcc.svg"),
+                &ems::limits::curves_svg(&results, NetworkKind::Pcc),
+            )?;
+        }
+        LimitsOutput::Table => {
+            write_atomic(
+                &c.out.join("limits.csv"),
+                &ems::limits::limits_csv(&results),
+            )?;
+            write_atomic(
+                &c.out.join("limits.json"),
+                &ems::limits::limits_json(&results),
+            )?;
+        }
+    }
+    println!(
+        "{} operating points solved in {:.2} s",
+        points,
+        t0.elapsed().as_secs_f64()
+    );
+    for row in ems::limits::limit_rows(&results, NetworkKind::Feeder)
+        .iter()
+        .filter(|r| (r.vuf_limit_pct - 3.0).abs() < 1e-9 || (r.vuf_limit_pct - 1.0).abs() < 1e-9)
+    {
+        println!(
+            "{:<10} VUF <= {:.0} %: PUF limit {:.3}{} (worst case: {})",
+            row.config,
+            row.vuf_limit_pct,
+            row.puf_limit_worst,
+            if row.binding {
+                ""
+            } else {
+                " (not reached: lower bound)"
+            },
+            row.worst_case.as_deref().unwrap_or("-")
+        );
+    }
+    println!("wrote {}", c.out.display());
+    Ok(())
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn calibrate(c: &CalibrateConfig) -> Result<()> {
+    let mut spec = c.scenario.plant_spec();
+    spec.transformer.vector_group = plant::bess::VectorGroup::YYg;
+    spec.grounding = None;
+    let x = plant::unbalance::calibrate_zm0(&spec, 60.0, c.vuf, c.puf, (0.02, 5.0))
+        .context("calibrating the zero-sequence magnetising reactance")?;
+    spec.transformer.zm0_pu = Complex64::new(0.0, x);
+    let check = plant::unbalance::calibration_limit(&spec, 60.0, c.vuf)?;
+    println!(
+        "three-limb zero-sequence magnetising reactance: zm0_x_pu = {x:.4} (pu on {:.0} kVA, {:.2} kV); calibration curve reaches VUF {:.1} % at PUF {check:.4}",
+        spec.transformer.rating_va / 1e3,
+        spec.transformer.v_hv_v / 1e3,
+        c.vuf * 100.0
+    );
+    Ok(())
 }
 
 fn load_script(master: &Path) -> Result<plant::dss::DssScript> {

@@ -5,11 +5,18 @@
 //!   interval;
 //! - [`scenario`]: everything a run needs (TOML, serde), with the reference paper's
 //!   defaults;
-//! - [`problem`]: the dispatch optimisation (clarabel).
+//! - [`problem`]: the dispatch optimisation (clarabel);
+//! - [`limits`]: PUF-VUF curves, power-unbalance limit tables and the sequence model;
+//! - [`svg`]: the charts of the reports.
+
+// Index loops over intervals and phases read like the formulation they implement.
+#![allow(clippy::needless_range_loop)]
 
 pub mod groups;
+pub mod limits;
 pub mod problem;
 pub mod profile;
 pub mod scenario;
+pub mod svg;
 
 pub use plant;

@@ -1,1 +1,616 @@
-//! Scenarios (being written).
+//! Scenarios: everything a run needs, in one TOML file, with the reference paper's values
+//! as defaults (DESIGN.md section 1).
+//!
+//! Paths inside a scenario are relative to the scenario file. Unknown keys, missing
+//! required values and values outside their physical range are errors that name the
+//! file, the key and the reason. Per-unit values are on the element's own rating and
+//! rated voltage.
+//!
+//! ```toml
+//! name = "ieee123-yyg-gt"
+//! [feeder]
+//! master = "ieee123/IEEE123Master.dss"
+//! disable = ["Vsource.source", "Transformer.reg1a", "Line.sw1"]
+//! pcc_bus = "149"
+//! [transformer]
+//! vector_group = "Y-Yg"
+//! [grounding]
+//! kind = "zigzag"
+//! ```
+//!
+//! ```
+//! let s = ems::scenario::Scenario::from_toml_str(
+//!     "name = \"t\"\n[feeder]\nmaster = \"f.dss\"\n", std::path::Path::new("s.toml")).unwrap();
+//! assert_eq!(s.bess.rating_kva, 2000.0);
+//! assert_eq!(s.transformer.vector_group, "Y-Yg");
+//! ```
+
+use num_complex::Complex64;
+use plant::bess::{
+    Bess, BessPlantSpec, CoreType, GroundingKind, GroundingTransformer, OutputTransformer, PvPlant,
+    VectorGroup,
+};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Errors reading a scenario.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file cannot be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// Scenario file.
+        file: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key or a wrong type (toml names the key, line and column).
+    #[error("{file}: {message}")]
+    Syntax {
+        /// Scenario file.
+        file: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value outside its physical range.
+    #[error("{file}: `{key}`: {reason}")]
+    Value {
+        /// Scenario file.
+        file: PathBuf,
+        /// Dotted key.
+        key: String,
+        /// Why it is rejected.
+        reason: String,
+    },
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Scenario name (used in outputs).
+    pub name: String,
+    /// The feeder and how it is islanded.
+    pub feeder: Feeder,
+    /// The battery.
+    #[serde(default)]
+    pub bess: BessSection,
+    /// Its output transformer.
+    #[serde(default)]
+    pub transformer: TransformerSection,
+    /// Optional grounding transformer at the PCC.
+    #[serde(default)]
+    pub grounding: Option<GroundingSection>,
+    /// Optional PV plant.
+    #[serde(default = "default_pv")]
+    pub pv: Option<PvSection>,
+    /// Where the scenario file is (paths are relative to its directory); not in the file.
+    #[serde(skip)]
+    pub origin: PathBuf,
+}
+
+/// The feeder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Feeder {
+    /// OpenDSS master file, relative to the scenario file.
+    pub master: PathBuf,
+    /// Elements taken out to island the feeder (`Class.name`).
+    #[serde(default = "default_disable")]
+    pub disable: Vec<String>,
+    /// Bus where the BESS transformer's PCC side lands.
+    #[serde(default = "default_pcc")]
+    pub pcc_bus: String,
+}
+
+fn default_disable() -> Vec<String> {
+    vec![
+        "Vsource.source".into(),
+        "Transformer.reg1a".into(),
+        "Line.sw1".into(),
+    ]
+}
+
+fn default_pcc() -> String {
+    "149".into()
+}
+
+/// The battery energy storage system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BessSection {
+    /// Inverter rating, kVA.
+    pub rating_kva: f64,
+    /// Inverter (filter-capacitor) voltage, line-line kV.
+    pub inverter_kv: f64,
+    /// Battery (DC link) voltage, V.
+    pub dc_v: f64,
+    /// Filter inductance, uH.
+    pub lf_uh: f64,
+    /// Filter capacitance, uF.
+    pub cf_uf: f64,
+    /// Usable energy capacity, kWh.
+    pub energy_kwh: f64,
+    /// Lowest state of charge, %.
+    pub soc_min_pct: f64,
+    /// Highest state of charge, %.
+    pub soc_max_pct: f64,
+    /// State of charge at the start of the day, %.
+    pub soc_initial_pct: f64,
+    /// Charging efficiency (AC to stored), ratio.
+    pub charge_efficiency: f64,
+    /// Discharging efficiency (stored to AC), ratio.
+    pub discharge_efficiency: f64,
+    /// Positive-sequence voltage set point at the inverter terminals, pu.
+    pub v_setpoint_pu: f64,
+    /// Frequency set point, Hz.
+    pub f_setpoint_hz: f64,
+    /// Controller gains (per unit on the BESS base, DESIGN.md section 1).
+    pub control: ControlSection,
+}
+
+impl Default for BessSection {
+    fn default() -> Self {
+        Self {
+            rating_kva: 2000.0,
+            inverter_kv: 0.48,
+            dc_v: 1200.0,
+            lf_uh: 350.0,
+            cf_uf: 5000.0,
+            energy_kwh: 4000.0,
+            soc_min_pct: 10.0,
+            soc_max_pct: 90.0,
+            soc_initial_pct: 50.0,
+            charge_efficiency: 0.95,
+            discharge_efficiency: 0.95,
+            v_setpoint_pu: 1.0,
+            f_setpoint_hz: 60.0,
+            control: ControlSection::default(),
+        }
+    }
+}
+
+/// Controller gains, the paper's Table I read as per unit on the BESS base.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlSection {
+    /// Voltage PR proportional gain, pu.
+    pub kpv: f64,
+    /// Voltage PR resonant gain, pu/s.
+    pub krv: f64,
+    /// Current PR proportional gain, pu.
+    pub kpi: f64,
+    /// Current PR resonant gain, pu/s.
+    pub kri: f64,
+    /// P-f droop, rad/s per W.
+    pub np: f64,
+    /// Q-V droop, V (phase peak) per var.
+    pub nq: f64,
+    /// Secondary frequency PI proportional gain.
+    pub kp_f: f64,
+    /// Secondary frequency PI integral gain, 1/s.
+    pub ki_f: f64,
+    /// Secondary voltage PI proportional gain.
+    pub kp_v: f64,
+    /// Secondary voltage PI integral gain, 1/s.
+    pub ki_v: f64,
+}
+
+impl Default for ControlSection {
+    fn default() -> Self {
+        Self {
+            kpv: 2.0,
+            krv: 1000.0,
+            kpi: 4.0,
+            kri: 200.0,
+            np: 1e-7,
+            nq: 1e-7,
+            kp_f: 0.3,
+            ki_f: 10.0,
+            kp_v: 0.001,
+            ki_v: 0.5,
+        }
+    }
+}
+
+/// The output transformer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransformerSection {
+    /// `Y-Yg`, `Delta-Yg`, `Yg-Yg` or `Yg-Delta` (inverter side first).
+    pub vector_group: String,
+    /// Rating, kVA.
+    pub kva: f64,
+    /// Inverter-side rated voltage, line-line kV.
+    pub kv_lv: f64,
+    /// PCC-side rated voltage, line-line kV.
+    pub kv_hv: f64,
+    /// Inverter-side winding resistance, pu.
+    pub r1_pu: f64,
+    /// Inverter-side leakage reactance, pu.
+    pub x1_pu: f64,
+    /// PCC-side winding resistance, pu.
+    pub r2_pu: f64,
+    /// PCC-side leakage reactance, pu.
+    pub x2_pu: f64,
+    /// Magnetising resistance, pu (parallel with `xm_pu`).
+    pub rm_pu: f64,
+    /// Magnetising reactance, pu.
+    pub xm_pu: f64,
+    /// `three-limb`, `five-limb` or `single-phase-bank`.
+    pub core: String,
+    /// Three-limb zero-sequence magnetising resistance, pu on the PCC side.
+    pub zm0_r_pu: f64,
+    /// Three-limb zero-sequence magnetising reactance, pu on the PCC side (calibrated on
+    /// the paper's Y-Yg point, see README).
+    pub zm0_x_pu: f64,
+}
+
+/// The three-limb zero-sequence magnetising reactance calibrated on the paper's Y-Yg
+/// point (VUF 3 % at PUF 0.30 on the calibration curve), pu on 5 MVA, 4.16 kV.
+pub const CALIBRATED_ZM0_X_PU: f64 = 0.4105;
+
+impl Default for TransformerSection {
+    fn default() -> Self {
+        Self {
+            vector_group: "Y-Yg".into(),
+            kva: 5000.0,
+            kv_lv: 0.48,
+            kv_hv: 4.16,
+            r1_pu: 0.0012,
+            x1_pu: 0.03,
+            r2_pu: 0.0012,
+            x2_pu: 0.03,
+            rm_pu: 200.0,
+            xm_pu: 200.0,
+            core: "three-limb".into(),
+            zm0_r_pu: 0.0,
+            zm0_x_pu: CALIBRATED_ZM0_X_PU,
+        }
+    }
+}
+
+/// A grounding transformer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundingSection {
+    /// `zigzag` or `yg-delta`.
+    pub kind: String,
+    /// Rating, kVA.
+    pub kva: f64,
+    /// Zero-sequence resistance per phase, pu on its own rating.
+    pub z0_r_pu: f64,
+    /// Zero-sequence reactance per phase, pu on its own rating.
+    pub z0_x_pu: f64,
+}
+
+impl Default for GroundingSection {
+    fn default() -> Self {
+        Self {
+            kind: "zigzag".into(),
+            kva: 3772.0,
+            z0_r_pu: 0.0,
+            z0_x_pu: 0.6185,
+        }
+    }
+}
+
+/// The PV plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PvSection {
+    /// Rating, kVA.
+    pub kva: f64,
+    /// Bus (default: the PCC).
+    pub bus: Option<String>,
+    /// Power factor of its output.
+    pub power_factor: f64,
+}
+
+impl Default for PvSection {
+    fn default() -> Self {
+        Self {
+            kva: 5000.0,
+            bus: None,
+            power_factor: 1.0,
+        }
+    }
+}
+
+fn default_pv() -> Option<PvSection> {
+    Some(PvSection::default())
+}
+
+impl Scenario {
+    /// Reads and checks a scenario file.
+    pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and checks scenario text; `path` names it in errors and anchors its
+    /// relative paths.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ScenarioError> {
+        let mut s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Syntax {
+            file: path.to_path_buf(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })?;
+        s.origin = path.to_path_buf();
+        s.check()?;
+        Ok(s)
+    }
+
+    /// The feeder master file, resolved against the scenario's directory.
+    pub fn master_path(&self) -> PathBuf {
+        let dir = self.origin.parent().unwrap_or(Path::new("."));
+        dir.join(&self.feeder.master)
+    }
+
+    fn err(&self, key: &str, reason: String) -> ScenarioError {
+        ScenarioError::Value {
+            file: self.origin.clone(),
+            key: key.into(),
+            reason,
+        }
+    }
+
+    fn check(&self) -> Result<(), ScenarioError> {
+        let pos = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(self.err(key, format!("must be positive, got {v}")))
+            }
+        };
+        let nonneg = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(self.err(key, format!("must not be negative, got {v}")))
+            }
+        };
+        let b = &self.bess;
+        pos("bess.rating_kva", b.rating_kva)?;
+        pos("bess.inverter_kv", b.inverter_kv)?;
+        pos("bess.dc_v", b.dc_v)?;
+        pos("bess.lf_uh", b.lf_uh)?;
+        pos("bess.cf_uf", b.cf_uf)?;
+        pos("bess.energy_kwh", b.energy_kwh)?;
+        pos("bess.v_setpoint_pu", b.v_setpoint_pu)?;
+        pos("bess.f_setpoint_hz", b.f_setpoint_hz)?;
+        for (k, v) in [
+            ("bess.soc_min_pct", b.soc_min_pct),
+            ("bess.soc_max_pct", b.soc_max_pct),
+            ("bess.soc_initial_pct", b.soc_initial_pct),
+        ] {
+            if !(0.0..=100.0).contains(&v) {
+                return Err(self.err(k, format!("must be within 0..100 %, got {v}")));
+            }
+        }
+        if b.soc_min_pct > b.soc_max_pct {
+            return Err(self.err(
+                "bess.soc_min_pct",
+                format!(
+                    "{} % is above bess.soc_max_pct = {} %",
+                    b.soc_min_pct, b.soc_max_pct
+                ),
+            ));
+        }
+        if !(b.soc_min_pct..=b.soc_max_pct).contains(&b.soc_initial_pct) {
+            return Err(self.err(
+                "bess.soc_initial_pct",
+                format!(
+                    "{} % is outside [soc_min_pct, soc_max_pct] = [{}, {}] %",
+                    b.soc_initial_pct, b.soc_min_pct, b.soc_max_pct
+                ),
+            ));
+        }
+        for (k, v) in [
+            ("bess.charge_efficiency", b.charge_efficiency),
+            ("bess.discharge_efficiency", b.discharge_efficiency),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(self.err(k, format!("must be in (0, 1], got {v}")));
+            }
+        }
+        let t = &self.transformer;
+        vector_group(&t.vector_group).map_err(|r| self.err("transformer.vector_group", r))?;
+        core_type(&t.core).map_err(|r| self.err("transformer.core", r))?;
+        pos("transformer.kva", t.kva)?;
+        pos("transformer.kv_lv", t.kv_lv)?;
+        pos("transformer.kv_hv", t.kv_hv)?;
+        for (k, v) in [
+            ("transformer.r1_pu", t.r1_pu),
+            ("transformer.x1_pu", t.x1_pu),
+            ("transformer.r2_pu", t.r2_pu),
+            ("transformer.x2_pu", t.x2_pu),
+            ("transformer.zm0_r_pu", t.zm0_r_pu),
+            ("transformer.zm0_x_pu", t.zm0_x_pu),
+        ] {
+            nonneg(k, v)?;
+        }
+        pos("transformer.rm_pu", t.rm_pu)?;
+        pos("transformer.xm_pu", t.xm_pu)?;
+        if (t.kv_lv - b.inverter_kv).abs() > 1e-9 {
+            return Err(self.err(
+                "transformer.kv_lv",
+                format!(
+                    "{} kV differs from bess.inverter_kv = {} kV",
+                    t.kv_lv, b.inverter_kv
+                ),
+            ));
+        }
+        if let Some(g) = &self.grounding {
+            grounding_kind(&g.kind).map_err(|r| self.err("grounding.kind", r))?;
+            pos("grounding.kva", g.kva)?;
+            nonneg("grounding.z0_r_pu", g.z0_r_pu)?;
+            nonneg("grounding.z0_x_pu", g.z0_x_pu)?;
+            if g.z0_r_pu == 0.0 && g.z0_x_pu == 0.0 {
+                return Err(self.err(
+                    "grounding.z0_x_pu",
+                    "the zero-sequence impedance must not be zero".into(),
+                ));
+            }
+        }
+        if let Some(p) = &self.pv {
+            pos("pv.kva", p.kva)?;
+            if !(p.power_factor.abs() > 0.0 && p.power_factor.abs() <= 1.0) {
+                return Err(self.err(
+                    "pv.power_factor",
+                    format!("must be in (0, 1], got {}", p.power_factor),
+                ));
+            }
+        }
+        if self.feeder.pcc_bus.trim().is_empty() {
+            return Err(self.err("feeder.pcc_bus", "must not be empty".into()));
+        }
+        Ok(())
+    }
+
+    /// The plant's parameters in the plant crate's terms (SI).
+    pub fn plant_spec(&self) -> BessPlantSpec {
+        let t = &self.transformer;
+        let pcc = self.feeder.pcc_bus.to_ascii_lowercase();
+        BessPlantSpec {
+            bess: Bess {
+                rating_va: self.bess.rating_kva * 1e3,
+                v_setpoint_pu: self.bess.v_setpoint_pu,
+            },
+            transformer: OutputTransformer {
+                vector_group: vector_group(&t.vector_group).unwrap_or(VectorGroup::YYg),
+                rating_va: t.kva * 1e3,
+                v_lv_v: t.kv_lv * 1e3,
+                v_hv_v: t.kv_hv * 1e3,
+                r1_pu: t.r1_pu,
+                x1_pu: t.x1_pu,
+                r2_pu: t.r2_pu,
+                x2_pu: t.x2_pu,
+                rm_pu: t.rm_pu,
+                xm_pu: t.xm_pu,
+                core: core_type(&t.core).unwrap_or(CoreType::ThreeLimb),
+                zm0_pu: Complex64::new(t.zm0_r_pu, t.zm0_x_pu),
+            },
+            grounding: self.grounding.as_ref().map(|g| GroundingTransformer {
+                kind: grounding_kind(&g.kind).unwrap_or(GroundingKind::Zigzag),
+                rating_va: g.kva * 1e3,
+                z0_pu: Complex64::new(g.z0_r_pu, g.z0_x_pu),
+            }),
+            pv: self.pv.as_ref().map(|p| PvPlant {
+                rating_va: p.kva * 1e3,
+                bus: p.bus.clone().unwrap_or_else(|| pcc.clone()),
+                power_factor: p.power_factor,
+            }),
+            pcc_bus: pcc,
+        }
+    }
+
+    /// A label for the transformer configuration: vector group, plus `+GT` with a
+    /// grounding transformer.
+    pub fn config_label(&self) -> String {
+        let mut s = self.transformer.vector_group.clone();
+        if self.grounding.is_some() {
+            s.push_str("+GT");
+        }
+        s
+    }
+}
+
+/// Parses a vector group name (case-insensitive; `D`/`Delta`, `Y`, `Yg`).
+pub fn vector_group(s: &str) -> Result<VectorGroup, String> {
+    match s.to_ascii_lowercase().replace([' ', '_'], "-").as_str() {
+        "y-yg" | "yyg" | "yyn" => Ok(VectorGroup::YYg),
+        "delta-yg" | "d-yg" | "dyg" | "dyn" => Ok(VectorGroup::DeltaYg),
+        "yg-yg" | "ygyg" | "ynyn" => Ok(VectorGroup::YgYg),
+        "yg-delta" | "yg-d" | "ygd" | "ynd" => Ok(VectorGroup::YgDelta),
+        _ => Err(format!(
+            "unknown vector group `{s}` (use Y-Yg, Delta-Yg, Yg-Yg or Yg-Delta)"
+        )),
+    }
+}
+
+/// Parses a core type name.
+pub fn core_type(s: &str) -> Result<CoreType, String> {
+    match s.to_ascii_lowercase().replace([' ', '_'], "-").as_str() {
+        "three-limb" | "3-limb" => Ok(CoreType::ThreeLimb),
+        "five-limb" | "5-limb" => Ok(CoreType::FiveLimb),
+        "single-phase-bank" | "bank" | "shell" => Ok(CoreType::SinglePhaseBank),
+        _ => Err(format!(
+            "unknown core `{s}` (use three-limb, five-limb or single-phase-bank)"
+        )),
+    }
+}
+
+/// Parses a grounding transformer kind.
+pub fn grounding_kind(s: &str) -> Result<GroundingKind, String> {
+    match s.to_ascii_lowercase().replace([' ', '_'], "-").as_str() {
+        "zigzag" | "zig-zag" => Ok(GroundingKind::Zigzag),
+        "yg-delta" | "ygd" | "ynd" => Ok(GroundingKind::YgDelta),
+        _ => Err(format!(
+            "unknown grounding kind `{s}` (use zigzag or yg-delta)"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+        Scenario::from_toml_str(text, Path::new("t.toml"))
+    }
+
+    const MIN: &str = "name = \"t\"\n[feeder]\nmaster = \"f.dss\"\n";
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let s = parse(MIN).unwrap();
+        let p = s.plant_spec();
+        assert_eq!(p.bess.rating_va, 2e6);
+        assert_eq!(p.transformer.rating_va, 5e6);
+        assert_eq!(p.transformer.x1_pu, 0.03);
+        assert_eq!(p.transformer.core, CoreType::ThreeLimb);
+        assert_eq!(p.pcc_bus, "149");
+        assert_eq!(s.feeder.disable.len(), 3);
+        assert!(s.grounding.is_none());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = parse(&format!("{MIN}[bess]\nrating_kw = 3\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("t.toml") && e.contains("rating_kw"), "{e}");
+    }
+
+    #[test]
+    fn missing_value_is_named() {
+        let e = parse("name = \"t\"\n[feeder]\npcc_bus = \"1\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("master"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_named_with_the_reason() {
+        let e = parse(&format!("{MIN}[transformer]\nx1_pu = -0.1\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("transformer.x1_pu") && e.contains("negative"),
+            "{e}"
+        );
+        let e = parse(&format!(
+            "{MIN}[bess]\nsoc_min_pct = 80\nsoc_max_pct = 20\n"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("bess.soc_min_pct") && e.contains("above"), "{e}");
+        let e = parse(&format!("{MIN}[transformer]\nvector_group = \"Z-Q\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("transformer.vector_group"), "{e}");
+    }
+}

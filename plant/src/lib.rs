@@ -22,5 +22,5 @@ pub mod linalg;
 pub mod network;
 pub mod phasor;
 pub mod sequence;
-pub mod unbalance;
 pub mod sparse;
+pub mod unbalance;

@@ -305,8 +305,10 @@ impl PlantCase {
     pub fn lumped(spec: &BessPlantSpec, frequency_hz: f64) -> Result<Self, UnbalanceError> {
         let mut net = Network::new("lumped");
         net.options.base_frequency_hz = frequency_hz;
-        net.options.voltage_bases_kv =
-            vec![spec.transformer.v_lv_v / 1000.0, spec.transformer.v_hv_v / 1000.0];
+        net.options.voltage_bases_kv = vec![
+            spec.transformer.v_lv_v / 1000.0,
+            spec.transformer.v_hv_v / 1000.0,
+        ];
         Self::build(net, spec, NetworkKind::Pcc)
     }
 
@@ -325,7 +327,11 @@ impl PlantCase {
         Self::build(net, spec, NetworkKind::Feeder)
     }
 
-    fn build(mut net: Network, spec: &BessPlantSpec, kind: NetworkKind) -> Result<Self, UnbalanceError> {
+    fn build(
+        mut net: Network,
+        spec: &BessPlantSpec,
+        kind: NetworkKind,
+    ) -> Result<Self, UnbalanceError> {
         let feeder_loads: Vec<(usize, [f64; 3], f64)> = net
             .loads
             .iter()
@@ -420,7 +426,10 @@ impl PlantCase {
 /// Sweeps every curve of `settings` on `case`; curves run in parallel, points of a curve
 /// in order of increasing unbalance (each warm-started from the last). Points whose
 /// target would exceed the phase rating are not run.
-pub fn sweep(case: &PlantCase, settings: &SweepSettings) -> Result<Vec<CurvePoint>, UnbalanceError> {
+pub fn sweep(
+    case: &PlantCase,
+    settings: &SweepSettings,
+) -> Result<Vec<CurvePoint>, UnbalanceError> {
     let mut keys = Vec::new();
     for &pattern in &settings.patterns {
         for &loading in &settings.loadings {
@@ -558,7 +567,10 @@ pub struct SequenceImpedances {
 /// Measures the BESS plant's sequence impedances at the PCC by injecting pure sequence
 /// currents into the plant alone (no feeder, no grounding transformer), and adds the
 /// grounding transformer's own.
-pub fn sequence_impedances(spec: &BessPlantSpec, frequency_hz: f64) -> Result<SequenceImpedances, UnbalanceError> {
+pub fn sequence_impedances(
+    spec: &BessPlantSpec,
+    frequency_hz: f64,
+) -> Result<SequenceImpedances, UnbalanceError> {
     let mut bare = spec.clone();
     bare.grounding = None;
     bare.pv = None;
@@ -693,7 +705,11 @@ fn rotate_to_v1(s: &PccState, x: Complex64, vbase: f64) -> [f64; 2] {
 /// losses) at power factor `pf` by central differences of the BESS phase powers (probe
 /// loads of +-1 % of S/3 at the PCC, the resulting change of the measured BESS powers as
 /// the independent variables).
-pub fn sequence_model(case: &PlantCase, p_pu: [f64; 3], pf: f64) -> Result<SequenceModel, UnbalanceError> {
+pub fn sequence_model(
+    case: &PlantCase,
+    p_pu: [f64; 3],
+    pf: f64,
+) -> Result<SequenceModel, UnbalanceError> {
     let mut c = case.clone();
     let base = c.solve_point(p_pu, pf)?;
     let vbase = base.v_seq.positive.norm() / base.v1_pu;
@@ -724,7 +740,11 @@ pub fn sequence_model(case: &PlantCase, p_pu: [f64; 3], pf: f64) -> Result<Seque
         let mut res = Vec::new();
         for sign in [1.0, -1.0] {
             let (p0, q0) = baseline[k];
-            let (p, q) = if is_q { (p0, q0 + sign * h) } else { (p0 + sign * h, q0) };
+            let (p, q) = if is_q {
+                (p0, q0 + sign * h)
+            } else {
+                (p0 + sign * h, q0)
+            };
             c.pf.set_load_power(probes[k], p, q);
             c.pf.solve().map_err(|source| UnbalanceError::Solve {
                 case: "sequence-model probe".into(),
@@ -770,7 +790,11 @@ pub fn sequence_model(case: &PlantCase, p_pu: [f64; 3], pf: f64) -> Result<Seque
 
 /// The calibration curve: loads lumped at the PCC, unity power factor, the BESS
 /// supplying at half load; the limit is the lowest over the three patterns.
-pub fn calibration_limit(spec: &BessPlantSpec, frequency_hz: f64, vuf_limit: f64) -> Result<f64, UnbalanceError> {
+pub fn calibration_limit(
+    spec: &BessPlantSpec,
+    frequency_hz: f64,
+    vuf_limit: f64,
+) -> Result<f64, UnbalanceError> {
     let case = PlantCase::lumped(spec, frequency_hz)?;
     let settings = SweepSettings {
         loadings: vec![0.5],

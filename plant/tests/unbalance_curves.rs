@@ -1,0 +1,215 @@
+//! PUF-VUF curves: the calibrated point, the two predictions checked against the
+//! closed-form estimate from the sequence impedances, and physical invariants.
+
+use num_complex::Complex64;
+use plant::bess::{self, BessPlantSpec, GroundingKind, GroundingTransformer, VectorGroup};
+use plant::unbalance::*;
+
+/// The shipped calibration (scenarios/*.toml `zm0_x_pu`).
+const ZM0_X_PU: f64 = 0.4105;
+
+fn spec(group: VectorGroup, gt: bool) -> BessPlantSpec {
+    let mut s = BessPlantSpec::reference("149");
+    s.transformer.zm0_pu = Complex64::new(0.0, ZM0_X_PU);
+    s.transformer.vector_group = group;
+    s.grounding = gt.then(|| GroundingTransformer {
+        kind: GroundingKind::Zigzag,
+        rating_va: 3.772e6,
+        z0_pu: Complex64::new(0.0, 0.6185),
+    });
+    s
+}
+
+fn islanded_ieee123() -> plant::network::Network {
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/ieee123/IEEE123Master.dss"
+    ));
+    let mut net = plant::dss::read_file(path).unwrap().network;
+    bess::island(
+        &mut net,
+        &[
+            "Vsource.source".into(),
+            "Transformer.reg1a".into(),
+            "Line.sw1".into(),
+        ],
+    )
+    .unwrap();
+    net
+}
+
+/// The calibrated point: on the calibration curve (lumped loads, unity pf, half load,
+/// supplying, worst pattern) Y-Yg reaches VUF 3 % at PUF 0.30.
+#[test]
+fn calibrated_point_is_pinned() {
+    let lim = calibration_limit(&spec(VectorGroup::YYg, false), 60.0, 0.03).unwrap();
+    assert!((lim - 0.30).abs() < 0.003, "calibrated limit {lim}");
+    // Recalibrating from another starting value finds the shipped value again.
+    let mut s = spec(VectorGroup::YYg, false);
+    s.transformer.zm0_pu = Complex64::new(0.0, 1.0);
+    let x = calibrate_zm0(&s, 60.0, 0.03, 0.30, (0.05, 3.0)).unwrap();
+    assert!((x - ZM0_X_PU).abs() < 0.002, "calibrated zm0 {x}");
+}
+
+/// Each configuration's limits from the full solution agree with the closed-form
+/// estimate from its sequence impedances within 0.02 PUF.
+#[test]
+fn full_solution_agrees_with_closed_form_estimate() {
+    for (group, gt) in [
+        (VectorGroup::YYg, false),
+        (VectorGroup::YYg, true),
+        (VectorGroup::DeltaYg, false),
+    ] {
+        let s = spec(group, gt);
+        let z = sequence_impedances(&s, 60.0).unwrap();
+        let case = PlantCase::lumped(&s, 60.0).unwrap();
+        let pts = sweep(&case, &SweepSettings::default()).unwrap();
+        for u in [0.01, 0.02, 0.03] {
+            let (w, per) = limits(&pts, u);
+            let mut checked = 0;
+            // The worst curve and every pattern's own limiting curve.
+            for l in std::iter::once(&w).chain(per.iter().map(|(_, l)| l)) {
+                let Some(key) = l.worst else { continue };
+                let end = pts
+                    .iter()
+                    .filter(|p| p.key == key)
+                    .map(|p| p.state.puf)
+                    .fold(0.0, f64::max);
+                // Where the closed form stays just below the limit up to the phase
+                // rating, the full solution must cross within 0.02 of that end.
+                let cf = closed_form_limit(&z, &s, &key, u).unwrap_or(end);
+                assert!(
+                    (cf - l.puf).abs() < 0.02,
+                    "{group:?} gt {gt} VUF {u}: full {:.4} vs closed form {cf:.4} on {key:?}",
+                    l.puf
+                );
+                checked += 1;
+            }
+            if group != VectorGroup::DeltaYg || u == 0.01 {
+                assert!(checked >= 1, "{group:?} gt {gt} VUF {u}: no binding curve");
+            }
+        }
+    }
+}
+
+/// Physics of the predictions: the grounding transformer raises the Y-Yg limit (its Z0
+/// is in parallel), Delta-Yg keeps VUF below 1 % far beyond and nearly linearly.
+#[test]
+fn predictions_follow_the_zero_sequence_impedances() {
+    let lim = |group, gt| {
+        let case = PlantCase::lumped(&spec(group, gt), 60.0).unwrap();
+        let pts = sweep(&case, &SweepSettings::default()).unwrap();
+        (limits(&pts, 0.03).0.puf, limits(&pts, 0.01).0.puf, pts)
+    };
+    let (yyg3, _, _) = lim(VectorGroup::YYg, false);
+    let (gt3, _, _) = lim(VectorGroup::YYg, true);
+    let (_, dyg1, dpts) = lim(VectorGroup::DeltaYg, false);
+    assert!(gt3 > yyg3 + 0.05, "GT {gt3} vs Y-Yg {yyg3}");
+    assert!(dyg1 > 0.4, "Delta-Yg 1 % limit {dyg1}");
+    // Near-linear: on the one-heavy unity-pf half-load curves VUF / PUF varies < 5 %.
+    let ratios: Vec<f64> = dpts
+        .iter()
+        .filter(|p| {
+            p.key.pattern == Pattern::OneHeavy
+                && p.key.pf == 1.0
+                && p.key.loading == 0.4
+                && p.key.direction == Direction::Supplying
+                && p.state.puf > 0.05
+        })
+        .map(|p| p.state.vuf / p.state.puf)
+        .collect();
+    let (lo, hi) = ratios
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &r| (a.min(r), b.max(r)));
+    assert!(
+        ratios.len() > 10 && hi / lo < 1.05,
+        "VUF/PUF from {lo} to {hi}"
+    );
+}
+
+/// On the islanded IEEE 123 feeder: the BESS and PV supply the loads and losses, the
+/// measured PUF follows the pattern asked for, and a grounding transformer takes its
+/// share Z0_bess / (Z0_bess + Z0_gt) of the zero-sequence current.
+#[test]
+fn islanded_feeder_balances_and_follows_the_pattern() {
+    let net = islanded_ieee123();
+    let mut i0 = Vec::new();
+    for gt in [false, true] {
+        let s = spec(VectorGroup::YYg, gt);
+        let mut case = PlantCase::feeder(&net, &s).unwrap();
+        // One phase heavy, d = 0.1: PUF 0.2 asked for.
+        let st = case.solve_point([0.7, 0.4, 0.4], 1.0).unwrap();
+        let pf = &case.pf;
+        let src: Complex64 = pf.source_powers().iter().flatten().sum();
+        let pv: Complex64 = pf
+            .inverter_powers()
+            .iter()
+            .flat_map(|(_, s)| s.iter())
+            .sum();
+        let load = pf.total_load_power();
+        let losses = pf.losses();
+        let mismatch = (src + pv - load - losses).norm() / load.norm();
+        assert!(mismatch < 1e-6, "balance mismatch {mismatch:e}");
+        if !gt {
+            // Losses and the feeder's voltage-dependent loads shift it a little.
+            assert!((st.puf - 0.2).abs() < 0.02, "PUF {}", st.puf);
+        }
+        assert!(st.vuf > 0.005 && st.vuf < 0.05, "VUF {}", st.vuf);
+        assert!((st.v1_pu - 1.0).abs() < 0.05, "V1 {}", st.v1_pu);
+        i0.push(st.i_seq.zero.norm());
+    }
+    let z = sequence_impedances(&spec(VectorGroup::YYg, true), 60.0).unwrap();
+    let gt = z.z0_gt_ohm.unwrap();
+    let share = (gt / (gt + z.z0_ohm)).norm();
+    let got = i0[1] / i0[0];
+    assert!(
+        (got - share).abs() < 0.05 * share,
+        "BESS I0 share {got} vs {share}"
+    );
+}
+
+/// The sequence model predicts V2 and V0 after a change of the BESS phase powers to
+/// first order: within 5 % of the change on the feeder.
+#[test]
+fn sequence_model_predicts_the_change() {
+    let net = islanded_ieee123();
+    let s = spec(VectorGroup::YYg, false);
+    let case = PlantCase::feeder(&net, &s).unwrap();
+    let m = sequence_model(&case, [0.5, 0.5, 0.5], 1.0).unwrap();
+    let mut c = case.clone();
+    let st = c.solve_point([0.6, 0.5, 0.44], 1.0).unwrap();
+    let sph = case.s_phase_va();
+    let dx = [
+        (st.p_w[0] - m.p_w[0]) / sph,
+        (st.p_w[1] - m.p_w[1]) / sph,
+        (st.p_w[2] - m.p_w[2]) / sph,
+        (st.q_var[0] - m.q_var[0]) / sph,
+        (st.q_var[1] - m.q_var[1]) / sph,
+        (st.q_var[2] - m.q_var[2]) / sph,
+    ];
+    let pred: Vec<f64> = (0..4)
+        .map(|i| (0..6).map(|j| m.jacobian[i][j] * dx[j]).sum())
+        .collect();
+    let base = [m.v2_pu[0], m.v2_pu[1], m.v0_pu[0], m.v0_pu[1]];
+    // Actual, rotated to the operating point's V1 angle like the model.
+    let vbase = st.v_seq.positive.norm() / st.v1_pu;
+    let rot = |x: Complex64| {
+        let y = x * st.v_seq.positive.conj() / st.v_seq.positive.norm() / vbase;
+        [y.re, y.im]
+    };
+    let (a2, a0) = (rot(st.v_seq.negative), rot(st.v_seq.zero));
+    let actual = [a2[0], a2[1], a0[0], a0[1]];
+    let change: f64 = (0..4)
+        .map(|i| (actual[i] - base[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let err: f64 = (0..4)
+        .map(|i| (actual[i] - base[i] - pred[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(change > 1e-3, "the test change is too small: {change}");
+    assert!(
+        err < 0.05 * change,
+        "first-order error {err:e} of a change {change:e}"
+    );
+}
