@@ -107,13 +107,13 @@ fn compare_from(net: &Network, vnom: f64, from_phasor: bool) -> (f64, Simulation
     }
     let got = fundamental_node_phasors(&mut sim, 60.0, 3);
     let mut worst = 0.0f64;
-    for i in 1..got.len() {
+    for (i, g) in got.iter().enumerate().skip(1) {
         let (bus, k) = sim.circuit().node_key(i);
         let p = pf
             .node_index(bus, k)
             .expect("every EMT node is a phasor node");
         let want = pf.voltages()[p];
-        worst = worst.max((got[i] - want).norm() / vnom);
+        worst = worst.max((g - want).norm() / vnom);
     }
     (worst, sim, pf)
 }
