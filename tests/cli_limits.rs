@@ -8,7 +8,9 @@ fn gfems() -> Command {
 }
 
 fn scenario(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
 }
 
 #[test]
@@ -52,7 +54,13 @@ fn table_all_configs_writes_limits_in_the_documented_schema() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["schema_version"], 1);
     assert_eq!(v["sequence_models"].as_array().unwrap().len(), 3);
-    assert_eq!(v["sequence_models"][0]["jacobian"].as_array().unwrap().len(), 4);
+    assert_eq!(
+        v["sequence_models"][0]["jacobian"]
+            .as_array()
+            .unwrap()
+            .len(),
+        4
+    );
 }
 
 #[test]
@@ -95,7 +103,10 @@ fn bad_scenario_names_the_key() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("bad.toml") && err.contains("bess.soc"), "{err}");
+    assert!(
+        err.contains("bad.toml") && err.contains("bess.soc"),
+        "{err}"
+    );
 }
 
 #[test]
