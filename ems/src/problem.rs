@@ -61,10 +61,11 @@
 //! # Discrete blocks
 //!
 //! Groups with [`ShedMode::Blocks`] are first relaxed to a continuous fraction. Then, in
-//! descending priority (the most valuable group first, so the cheaper groups absorb the
-//! rounding), each block group's fractions are rounded to the nearest admissible level
-//! (a sum of blocks), fixed, and the problem re-solved; if the re-solve is infeasible the
-//! group is rounded up instead. [`Plan::rounding`] reports the objective gap to the
+//! descending priority (the most valuable groups first, so the cheaper groups absorb the
+//! rounding), the block groups of each priority level have their fractions rounded to
+//! the nearest admissible level (a sum of blocks; ties to the lower), fixed, and the
+//! problem re-solved (one re-solve per priority level); if the re-solve is infeasible the
+//! level's groups are rounded up instead. [`Plan::rounding`] reports the objective gap to the
 //! relaxed optimum.
 //!
 //! # When the day cannot be served
@@ -629,6 +630,10 @@ pub struct SolveOptions {
     pub slack_on_failure: bool,
     /// clarabel feasibility and gap tolerance.
     pub tol: f64,
+    /// Start with clarabel's iterative refinement on. Off by default: on the IEEE 123
+    /// day it costs about 40 % of the solve time for the same optimum (to 1e-12); a solve
+    /// that ends short of `Solved` is retried with it on anyway.
+    pub iterative_refinement: bool,
     /// Print clarabel's log.
     pub verbose: bool,
 }
@@ -640,7 +645,8 @@ impl Default for SolveOptions {
             time_limit_s: f64::INFINITY,
             round_blocks: true,
             slack_on_failure: true,
-            tol: 1e-9,
+            tol: 1e-8,
+            iterative_refinement: false,
             verbose: false,
         }
     }
@@ -675,6 +681,22 @@ impl DispatchProblem {
             weights: Weights::default(),
             initial_p_kw: None,
         }
+    }
+
+    /// A problem from per-group demand ([`crate::groups::demand_from_profile`]) and PV
+    /// available per interval (kW), with the defaults of [`DispatchProblem::new`].
+    pub fn from_demand(
+        dt_s: f64,
+        demand: &[crate::groups::GroupDemand],
+        pv_avail_kw: Vec<f64>,
+        bess: Bess,
+    ) -> Self {
+        Self::new(
+            dt_s,
+            demand.iter().map(GroupSeries::from).collect(),
+            pv_avail_kw,
+            bess,
+        )
     }
 
     /// Number of intervals.
@@ -1496,6 +1518,30 @@ fn run(
     stats: &mut Stats,
 ) -> Result<(Built, Outcome), ProblemError> {
     let built = build(pr, fixed, slack);
+    let mut refine = opts.iterative_refinement;
+    loop {
+        let outcome = run_clarabel(&built, opts, refine, stage, stats)?;
+        // Without refinement first (faster here, same optimum); anything short of
+        // `Solved` is retried once with clarabel's iterative refinement.
+        let retry = !refine
+            && matches!(
+                outcome,
+                Outcome::Solved { almost: true, .. } | Outcome::Failed(_)
+            );
+        if !retry {
+            return Ok((built, outcome));
+        }
+        refine = true;
+    }
+}
+
+fn run_clarabel(
+    built: &Built,
+    opts: &SolveOptions,
+    refine: bool,
+    stage: &str,
+    stats: &mut Stats,
+) -> Result<Outcome, ProblemError> {
     let settings = DefaultSettings::<f64> {
         verbose: opts.verbose,
         max_iter: opts.max_iter,
@@ -1503,7 +1549,13 @@ fn run(
         tol_feas: opts.tol,
         tol_gap_abs: opts.tol,
         tol_gap_rel: opts.tol,
+        iterative_refinement_enable: refine,
         ..DefaultSettings::default()
+    };
+    let stage = if refine && !opts.iterative_refinement {
+        format!("{stage}+refinement")
+    } else {
+        stage.to_string()
     };
     let t0 = Instant::now();
     let mut solver = DefaultSolver::new(
@@ -1515,7 +1567,7 @@ fn run(
         settings,
     )
     .map_err(|e| ProblemError::Setup {
-        stage: stage.to_string(),
+        stage: stage.clone(),
         message: e.to_string(),
     })?;
     solver.solve();
@@ -1527,7 +1579,7 @@ fn run(
     stats.size = (built.n, built.b.len());
     stats
         .statuses
-        .push((stage.to_string(), format!("{:?}", sol.status)));
+        .push((stage.clone(), format!("{:?}", sol.status)));
     let outcome = match sol.status {
         SolverStatus::Solved => Outcome::Solved {
             x: sol.x.clone(),
@@ -1544,7 +1596,7 @@ fn run(
         }
         SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
             return Err(ProblemError::Unbounded {
-                stage: stage.to_string(),
+                stage,
                 status: format!("{:?}", sol.status),
             })
         }
@@ -1554,13 +1606,13 @@ fn run(
         | SolverStatus::InsufficientProgress => Outcome::Failed(sol.status),
         SolverStatus::Unsolved | SolverStatus::CallbackTerminated => {
             return Err(ProblemError::Solver {
-                stage: stage.to_string(),
+                stage,
                 status: format!("{:?}", sol.status),
                 iterations: sol.iterations,
             })
         }
     };
-    Ok((built, outcome))
+    Ok(outcome)
 }
 
 /// A solved stage: the build, its solution, and whether slack was on.
@@ -1686,40 +1738,50 @@ impl DispatchProblem {
         if opts.round_blocks && !block_groups.is_empty() {
             let relaxed_plan = self.plan_from(&stage, &stats, wall, None);
             let relaxed_obj = relaxed_plan.objective.total();
-            let mut order = block_groups.clone();
-            order.sort_by(|&a, &b| {
-                self.groups[b]
-                    .priority
-                    .total_cmp(&self.groups[a].priority)
-                    .then(a.cmp(&b))
-            });
+            // Priority levels, most valuable first; the block groups of one level are
+            // rounded together and re-solved once.
+            let mut levels_desc: Vec<f64> = block_groups
+                .iter()
+                .map(|&g| self.groups[g].priority)
+                .collect();
+            levels_desc.sort_by(|a, b| b.total_cmp(a));
+            levels_desc.dedup();
             let mut rounded_up = Vec::new();
-            for g in order {
-                let levels = self.groups[g].shed.levels();
-                let current = shed_values(self, &stage)[g].clone();
-                let nearest: Vec<f64> =
-                    current.iter().map(|&x| nearest_level(&levels, x)).collect();
-                let on_levels = nearest
+            for prio in levels_desc {
+                let members: Vec<usize> = block_groups
                     .iter()
-                    .zip(&current)
-                    .all(|(a, b)| (a - b).abs() < 1e-7);
-                for t in 0..t_n {
-                    fixed[g][t] = Some(nearest[t]);
+                    .copied()
+                    .filter(|&g| self.groups[g].priority == prio)
+                    .collect();
+                let current = shed_values(self, &stage);
+                let mut on_levels = true;
+                for &g in &members {
+                    let levels = self.groups[g].shed.levels();
+                    for t in 0..t_n {
+                        let v = nearest_level(&levels, current[g][t]);
+                        on_levels &= (v - current[g][t]).abs() < 1e-7;
+                        fixed[g][t] = Some(v);
+                    }
                 }
                 if on_levels {
                     continue;
                 }
-                let name = format!("round {}", self.groups[g].name);
+                let names: Vec<&str> = members
+                    .iter()
+                    .map(|&g| self.groups[g].name.as_str())
+                    .collect();
+                let name = format!("round {}", names.join(","));
                 match solve_stage(self, &fixed, stage.slack, false, opts, &name, &mut stats)? {
                     Some(s) => stage = s,
                     None => {
-                        let up: Vec<f64> =
-                            current.iter().map(|&x| ceil_level(&levels, x)).collect();
-                        for t in 0..t_n {
-                            fixed[g][t] = Some(up[t]);
+                        for &g in &members {
+                            let levels = self.groups[g].shed.levels();
+                            for t in 0..t_n {
+                                fixed[g][t] = Some(ceil_level(&levels, current[g][t]));
+                            }
+                            rounded_up.push(self.groups[g].name.clone());
                         }
-                        rounded_up.push(self.groups[g].name.clone());
-                        let name = format!("round up {}", self.groups[g].name);
+                        let name = format!("round up {}", names.join(","));
                         stage =
                             solve_stage(self, &fixed, stage.slack, true, opts, &name, &mut stats)?
                                 .expect("slack allowed");
