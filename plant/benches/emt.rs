@@ -3,6 +3,8 @@
 //! - `feeder30`: a three-phase circuit of 30 nodes: a Thevenin source at 4.16 kV, a Dyg
 //!   5 MVA transformer to 480 V, nine coupled pi sections (with shunt C) in a chain and an
 //!   R-L load at every bus (3 + 27 nodes + the source's);
+//! - `ieee123`: the IEEE 123 feeder as read from its OpenDSS files (loads at rated
+//!   impedance, regulators at their scripted taps);
 //! - `bess_pcc`: the averaged inverter with LC filter, alpha-beta PR voltage and current
 //!   loops at 100 us, Yg-yg transformer to 4.16 kV and a lumped unbalanced load.
 //!
@@ -208,7 +210,7 @@ impl Bess {
     }
 
     fn step(&mut self) {
-        if self.k % 2 == 0 {
+        if self.k & 1 == 0 {
             let t = self.sim.time();
             let pending = self.pending;
             self.sim
@@ -253,5 +255,31 @@ fn bench_bess_pcc(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_feeder30, bench_bess_pcc);
+fn bench_ieee123(c: &mut Criterion) {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let net = plant::dss::read_file(&path).unwrap().network;
+    let mut circ = Circuit::new();
+    circ.add_network(&net, &NetworkOptions::default()).unwrap();
+    let nodes = circ.n_nodes();
+    let comps = circ.n_components();
+    let mut sim = Simulation::new(circ, DT).unwrap();
+    sim.run_until(0.02).unwrap();
+    let mut g = c.benchmark_group("emt");
+    g.throughput(Throughput::Elements(STEPS));
+    g.bench_function(
+        format!("ieee123 ({nodes} nodes, {comps} components) x{STEPS} steps"),
+        |b| {
+            b.iter(|| {
+                for _ in 0..STEPS {
+                    sim.step().unwrap();
+                }
+                black_box(sim.voltage(1))
+            })
+        },
+    );
+    g.finish();
+}
+
+criterion_group!(benches, bench_feeder30, bench_bess_pcc, bench_ieee123);
 criterion_main!(benches);

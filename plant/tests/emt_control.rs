@@ -74,7 +74,7 @@ fn pr_current_loop_settles_after_a_reference_step() {
     let mut trace = Vec::new();
     let mut k = 0u64;
     while p.sim.time() < 0.8 {
-        if k % 2 == 0 {
+        if k & 1 == 0 {
             let t = p.sim.time();
             p.sim
                 .component_mut::<AveragedInverter>(p.inv)
@@ -144,7 +144,7 @@ fn pr_voltage_and_current_loops_settle_after_a_reference_step() {
     let mut k = 0u64;
     let mut vmax = 0.0f64;
     while p.sim.time() < 1.0 {
-        if k % 2 == 0 {
+        if k & 1 == 0 {
             let t = p.sim.time();
             p.sim
                 .component_mut::<AveragedInverter>(p.inv)

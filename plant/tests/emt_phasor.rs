@@ -409,3 +409,49 @@ fn phasor_initialisation_starts_in_steady_state() {
     println!("first cycle after phasor initialisation: worst deviation {worst:.2e} of peak");
     assert!(worst < 1e-3);
 }
+
+/// The full IEEE 123 feeder (every line code, single-phase laterals, regulators at the
+/// taps the phasor control settled on, switches, capacitors, wye and delta loads), loads
+/// as constant impedance in both models: the EMT steady state equals the phasor solution
+/// node by node.
+#[test]
+fn ieee123_steady_state_matches_phasor() {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let mut net = plant::dss::read_file(&path).unwrap().network;
+    for l in &mut net.loads {
+        l.model = LoadModel::ConstantZ;
+    }
+    let mut pf = PowerFlow::new(&net).unwrap();
+    pf.set_tolerance_pu(1e-10);
+    pf.set_max_iterations(200);
+    pf.solve().unwrap();
+    let solved = pf.network().clone();
+    let mut c = Circuit::new();
+    c.add_network(&solved, &NetworkOptions::default()).unwrap();
+    let mut sim = Simulation::new(c, DT).unwrap();
+    let v0 = sim.phasor_voltages(&pf);
+    sim.set_state_from_phasor(&v0, 60.0).unwrap();
+    sim.run_until(7.0 / 60.0).unwrap();
+    let got = fundamental_node_phasors(&mut sim, 60.0, 3);
+    let mut worst = (0.0f64, String::new());
+    for (i, g) in got.iter().enumerate().skip(1) {
+        let (bus, k) = sim.circuit().node_key(i);
+        let p = pf
+            .node_index(bus, k)
+            .expect("every EMT node is a phasor node");
+        let base = pf.nodes()[p].vbase_v;
+        let e = (g - pf.voltages()[p]).norm() / base;
+        if e > worst.0 {
+            worst = (e, format!("{bus}.{k}"));
+        }
+    }
+    println!(
+        "IEEE 123: {} EMT nodes, L nnz {}, worst node error {:.2e} pu at {}",
+        sim.circuit().n_nodes(),
+        sim.lu_nnz(),
+        worst.0,
+        worst.1
+    );
+    assert!(worst.0 < 1e-3, "{worst:?}");
+}

@@ -26,7 +26,7 @@ use num_complex::Complex64;
 use std::f64::consts::SQRT_2;
 
 /// Largest number of branch quantities in one port set (stack scratch in the hot loop).
-pub const MAX_BRANCHES: usize = 12;
+pub const MAX_BRANCHES: usize = 8;
 
 /// Integration rule of the companion models.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -139,16 +139,53 @@ pub fn series_incidence(n: usize) -> Vec<f64> {
     k
 }
 
+/// Sparse entries `(branch, node, value)` of an incidence matrix, for the hot loops.
+fn sparse_k(k: &[f64], nb: usize, nodes: &[usize]) -> Vec<(usize, usize, f64)> {
+    let m = nodes.len();
+    let mut out = Vec::new();
+    for p in 0..nb {
+        for j in 0..m {
+            let v = k[p * m + j];
+            if v != 0.0 && nodes[j] != GROUND_NODE {
+                out.push((p, nodes[j], v));
+            }
+        }
+    }
+    out
+}
+
+const GROUND_NODE: usize = 0;
+
+/// `y = M x` for a small square M (order n), unrolled for the usual orders.
+#[inline]
+fn sq_matvec(m: &[f64], n: usize, x: &[f64], y: &mut [f64]) {
+    match n {
+        1 => y[0] = m[0] * x[0],
+        2 => {
+            y[0] = m[0] * x[0] + m[1] * x[1];
+            y[1] = m[2] * x[0] + m[3] * x[1];
+        }
+        3 => {
+            y[0] = m[0] * x[0] + m[1] * x[1] + m[2] * x[2];
+            y[1] = m[3] * x[0] + m[4] * x[1] + m[5] * x[2];
+            y[2] = m[6] * x[0] + m[7] * x[1] + m[8] * x[2];
+        }
+        _ => matvec(m, n, n, x, y),
+    }
+}
+
 /// A multiport R-L with optional series EMF (see the module docs).
 #[derive(Debug, Clone)]
 pub struct RlPort {
     nb: usize,
     nodes: Vec<usize>,
     k: Vec<f64>,
+    ks: Vec<(usize, usize, f64)>,
     r: Vec<f64>,
     l: Vec<f64>,
     g: Vec<f64>,
-    h1: Vec<f64>,
+    /// `(1 - theta) / theta`: `H1 = ratio G`.
+    ratio: f64,
     h2: Vec<f64>,
     gn: Vec<f64>,
     /// Branch currents, A (or port units).
@@ -157,8 +194,10 @@ pub struct RlPort {
     pub(crate) vb: Vec<f64>,
     /// EMF for the coming step.
     pub(crate) emf_next: Vec<f64>,
+    has_emf: bool,
     hist: Vec<f64>,
-    nsrc: Vec<f64>,
+    /// `G e' + I_h`: the branch source of the coming step.
+    src: Vec<f64>,
 }
 
 impl RlPort {
@@ -176,21 +215,24 @@ impl RlPort {
         if r.iter().chain(&l).any(|v| !v.is_finite()) {
             return None;
         }
+        let ks = sparse_k(&k, nb, &nodes);
         Some(Self {
             nb,
+            ks,
             nodes,
             k,
             r,
             l,
             g: vec![0.0; nb * nb],
-            h1: vec![0.0; nb * nb],
+            ratio: 1.0,
             h2: vec![0.0; nb * nb],
             gn: vec![0.0; m * m],
             i: vec![0.0; nb],
             vb: vec![0.0; nb],
             emf_next: vec![0.0; nb],
+            has_emf: false,
             hist: vec![0.0; nb],
-            nsrc: vec![0.0; m],
+            src: vec![0.0; nb],
         })
     }
 
@@ -218,11 +260,11 @@ impl RlPort {
             .collect();
         for p in 0..nb * nb {
             self.g[p] = th * a[p];
-            self.h1[p] = (1.0 - th) * a[p];
             self.h2[p] = (0..nb)
                 .map(|q| a[(p / nb) * nb + q] * b[q * nb + p % nb])
                 .sum();
         }
+        self.ratio = (1.0 - th) / th;
         self.gn = congruence(&self.k, &self.g, nb, self.nodes.len());
         self.refresh();
         Some(())
@@ -231,26 +273,32 @@ impl RlPort {
     /// Recomputes the history source from the stored state and `emf_next`.
     pub fn refresh(&mut self) {
         let nb = self.nb;
-        let m = self.nodes.len();
-        let mut t1 = [0.0; MAX_BRANCHES];
-        let mut t2 = [0.0; MAX_BRANCHES];
-        matvec(&self.h1, nb, nb, &self.vb, &mut t1[..nb]);
-        matvec(&self.h2, nb, nb, &self.i, &mut t2[..nb]);
+        let mut gv = [0.0; MAX_BRANCHES];
+        sq_matvec(&self.g, nb, &self.vb, &mut gv[..nb]);
+        self.finish(&gv[..nb]);
+    }
+
+    /// History from `G vb` (already computed) and the currents, then the source.
+    #[inline]
+    fn finish(&mut self, gvb: &[f64]) {
+        let nb = self.nb;
+        let mut t = [0.0; MAX_BRANCHES];
+        sq_matvec(&self.h2, nb, &self.i, &mut t[..nb]);
         for p in 0..nb {
-            self.hist[p] = t1[p] + t2[p];
+            self.hist[p] = self.ratio * gvb[p] + t[p];
         }
-        matvec(&self.g, nb, nb, &self.emf_next, &mut t1[..nb]);
-        for p in 0..nb {
-            t1[p] += self.hist[p];
-        }
-        for j in 0..m {
-            self.nsrc[j] = (0..nb).map(|p| self.k[p * m + j] * t1[p]).sum();
+        if self.has_emf {
+            sq_matvec(&self.g, nb, &self.emf_next, &mut t[..nb]);
+            for p in 0..nb {
+                self.src[p] = self.hist[p] + t[p];
+            }
         }
     }
 
     /// Sets the EMF of the coming step and refreshes the history source.
     pub fn set_emf(&mut self, e: &[f64]) {
         self.emf_next.copy_from_slice(e);
+        self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
         self.refresh();
     }
 
@@ -259,41 +307,52 @@ impl RlPort {
         stamp_block(g, &self.nodes, &self.gn);
     }
 
-    /// History current stamp.
+    /// History current stamp: `rhs -= K^T (G e' + I_h)`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        for (&n, &s) in self.nodes.iter().zip(&self.nsrc) {
-            rhs[n] -= s;
+        let src = if self.has_emf { &self.src } else { &self.hist };
+        for &(p, n, k) in &self.ks {
+            rhs[n] -= k * src[p];
         }
     }
 
     /// New state from the solution `v`; the history is refreshed with the same EMF.
+    #[inline]
     pub fn update(&mut self, v: &[f64]) {
-        self.advance_state(v);
-        self.refresh();
+        let mut gkv = [0.0; MAX_BRANCHES];
+        self.advance_state(v, &mut gkv);
+        self.finish_from(&gkv);
     }
 
     /// New state from the solution `v`, then the EMF of the coming step `e`.
     pub fn update_with_emf(&mut self, v: &[f64], e: &[f64]) {
-        self.advance_state(v);
+        let mut gkv = [0.0; MAX_BRANCHES];
+        self.advance_state(v, &mut gkv);
         self.emf_next.copy_from_slice(e);
-        self.refresh();
+        self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
+        self.finish_from(&gkv);
     }
 
-    fn advance_state(&mut self, v: &[f64]) {
+    #[inline]
+    fn finish_from(&mut self, gkv: &[f64; MAX_BRANCHES]) {
         let nb = self.nb;
-        let m = self.nodes.len();
+        self.finish(&gkv[..nb]);
+    }
+
+    /// `vb = K v + e`, `i = G vb + I_h`; leaves `G vb` in `gkv`.
+    #[inline]
+    fn advance_state(&mut self, v: &[f64], gkv: &mut [f64; MAX_BRANCHES]) {
+        let nb = self.nb;
         let mut kv = [0.0; MAX_BRANCHES];
-        for p in 0..nb {
-            kv[p] = (0..m)
-                .map(|j| self.k[p * m + j] * v[self.nodes[j]])
-                .sum::<f64>()
-                + self.emf_next[p];
+        if self.has_emf {
+            kv[..nb].copy_from_slice(&self.emf_next[..nb]);
         }
-        let mut gi = [0.0; MAX_BRANCHES];
-        matvec(&self.g, nb, nb, &kv[..nb], &mut gi[..nb]);
+        for &(p, n, k) in &self.ks {
+            kv[p] += k * v[n];
+        }
+        sq_matvec(&self.g, nb, &kv[..nb], &mut gkv[..nb]);
         for p in 0..nb {
-            self.i[p] = gi[p] + self.hist[p];
+            self.i[p] = gkv[p] + self.hist[p];
             self.vb[p] = kv[p];
         }
     }
@@ -386,13 +445,14 @@ pub struct CPort {
     nb: usize,
     nodes: Vec<usize>,
     k: Vec<f64>,
+    ks: Vec<(usize, usize, f64)>,
     c: Vec<f64>,
     g: Vec<f64>,
     gn: Vec<f64>,
     ratio: f64,
     i: Vec<f64>,
     vb: Vec<f64>,
-    nsrc: Vec<f64>,
+    hist: Vec<f64>,
 }
 
 impl CPort {
@@ -406,8 +466,10 @@ impl CPort {
         if nb == 0 || nb > MAX_BRANCHES || c.len() != nb * nb || c.iter().any(|v| !v.is_finite()) {
             return None;
         }
+        let ks = sparse_k(&k, nb, &nodes);
         Some(Self {
             nb,
+            ks,
             nodes,
             k,
             c,
@@ -416,7 +478,7 @@ impl CPort {
             ratio: 1.0,
             i: vec![0.0; nb],
             vb: vec![0.0; nb],
-            nsrc: vec![0.0; m],
+            hist: vec![0.0; nb],
         })
     }
 
@@ -433,15 +495,10 @@ impl CPort {
 
     fn refresh(&mut self) {
         let nb = self.nb;
-        let m = self.nodes.len();
         let mut gv = [0.0; MAX_BRANCHES];
-        matvec(&self.g, nb, nb, &self.vb, &mut gv[..nb]);
-        let mut hist = [0.0; MAX_BRANCHES];
+        sq_matvec(&self.g, nb, &self.vb, &mut gv[..nb]);
         for p in 0..nb {
-            hist[p] = -gv[p] - self.ratio * self.i[p];
-        }
-        for j in 0..m {
-            self.nsrc[j] = (0..nb).map(|p| self.k[p * m + j] * hist[p]).sum();
+            self.hist[p] = -gv[p] - self.ratio * self.i[p];
         }
     }
 
@@ -450,31 +507,31 @@ impl CPort {
         stamp_block(g, &self.nodes, &self.gn);
     }
 
-    /// History current stamp.
+    /// History current stamp: `rhs -= K^T I_h`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        for (&n, &s) in self.nodes.iter().zip(&self.nsrc) {
-            rhs[n] -= s;
+        for &(p, n, k) in &self.ks {
+            rhs[n] -= k * self.hist[p];
         }
     }
 
-    /// New state from the solution `v`.
+    /// New state from the solution `v`: `i = G vb' + I_h`, then
+    /// `I_h' = -G vb' - ((1-theta)/theta) i`.
+    #[inline]
     pub fn update(&mut self, v: &[f64]) {
         let nb = self.nb;
-        let m = self.nodes.len();
         let mut kv = [0.0; MAX_BRANCHES];
-        for p in 0..nb {
-            kv[p] = (0..m).map(|j| self.k[p * m + j] * v[self.nodes[j]]).sum();
+        for &(p, n, k) in &self.ks {
+            kv[p] += k * v[n];
         }
         let mut gv = [0.0; MAX_BRANCHES];
-        let mut gv0 = [0.0; MAX_BRANCHES];
-        matvec(&self.g, nb, nb, &kv[..nb], &mut gv[..nb]);
-        matvec(&self.g, nb, nb, &self.vb, &mut gv0[..nb]);
+        sq_matvec(&self.g, nb, &kv[..nb], &mut gv[..nb]);
         for p in 0..nb {
-            self.i[p] = gv[p] - gv0[p] - self.ratio * self.i[p];
+            let i = gv[p] + self.hist[p];
+            self.i[p] = i;
             self.vb[p] = kv[p];
+            self.hist[p] = -gv[p] - self.ratio * i;
         }
-        self.refresh();
     }
 
     /// Sinusoidal steady state of node phasors `v` at `w`, time `t`.
