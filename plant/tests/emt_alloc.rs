@@ -1,0 +1,84 @@
+//! The per-step loop allocates nothing: a counting global allocator watches 2000 steps
+//! of the IEEE 123 feeder and of an inverter circuit with a Thevenin source and loads.
+
+use num_complex::Complex64;
+use plant::emt::build::NetworkOptions;
+use plant::emt::elements::{Resistor, TheveninSource, Waveform};
+use plant::emt::inverter::{AveragedInverter, InverterParams};
+use plant::emt::{Circuit, Simulation};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn steps_allocate(sim: &mut Simulation, mut each: impl FnMut(&mut Simulation)) -> usize {
+    sim.step().unwrap();
+    let before = ALLOCS.load(Ordering::Relaxed);
+    for _ in 0..2000 {
+        each(sim);
+        sim.step().unwrap();
+    }
+    ALLOCS.load(Ordering::Relaxed) - before
+}
+
+#[test]
+fn stepping_does_not_allocate() {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let net = plant::dss::read_file(&path).unwrap().network;
+    let mut c = Circuit::new();
+    c.add_network(&net, &NetworkOptions::default()).unwrap();
+    let mut sim = Simulation::new(c, 50e-6).unwrap();
+    assert_eq!(steps_allocate(&mut sim, |_| {}), 0, "IEEE 123");
+
+    let mut c = Circuit::new();
+    let t = [c.node("inv", 1), c.node("inv", 2), c.node("inv", 3)];
+    let inv = AveragedInverter::new("bess", &mut c, t, &InverterParams::default()).unwrap();
+    let inv = c.add(inv);
+    let g = c.node("grid", 1);
+    c.add(
+        TheveninSource::new(
+            "g",
+            &[0],
+            &[g],
+            vec![Waveform::Sinusoid {
+                rms: Complex64::new(277.0, 0.0),
+                frequency_hz: 60.0,
+            }],
+            &[0.1],
+            &[1e-4],
+        )
+        .unwrap(),
+    );
+    for (k, &n) in t.iter().enumerate() {
+        c.add(Resistor::new(&format!("r{k}"), n, g, 0.2).unwrap());
+    }
+    let mut sim = Simulation::new(c, 50e-6).unwrap();
+    let mut k = 0.0f64;
+    let n = steps_allocate(&mut sim, |s| {
+        k += 1.0;
+        s.component_mut::<AveragedInverter>(inv)
+            .unwrap()
+            .set_command([100.0 * (k * 0.02).cos(), 0.0, -100.0 * (k * 0.02).cos()]);
+    });
+    assert_eq!(n, 0, "inverter circuit");
+}
