@@ -185,3 +185,86 @@ fn pr_voltage_and_current_loops_settle_after_a_reference_step() {
     assert!(ts < 0.5, "settling {ts} s");
     assert!(final_err < 1e-3 * 0.1);
 }
+
+/// Dual-sequence dq PI current control (paper scheme (b)) on Lf feeding unbalanced
+/// resistors (1.0, 1.5, 0.8 pu): PI in the dq+ frame (angle theta) and in the dq- frame
+/// (angle -theta), notch filters at 120 Hz on the four measured dq currents, gains
+/// kp = kpi = 4 pu and ki = kri/2 = 100 pu (DESIGN section 1: an ideal resonant term
+/// kr s/(s^2 + w0^2) in alpha-beta is a PI with ki = kr/2 in the rotating frame). A 0.1 pu
+/// step of the positive-sequence d reference must settle for every notch quality factor
+/// tried; the settling times are printed (they move with Q, see the report).
+#[test]
+fn dq_pi_current_loop_with_notches_settles() {
+    use plant::emt::control::{Notch, Pi};
+    use plant::sequence::{inverse_park, park};
+    let base = BessBase::default();
+    let ib = base.i_base();
+    let zb = base.z_base();
+    let mut results = Vec::new();
+    for q in [0.5, std::f64::consts::FRAC_1_SQRT_2, 1.0, 2.0, 5.0] {
+        let mut c = Circuit::new();
+        let t = [c.node("inv", 1), c.node("inv", 2), c.node("inv", 3)];
+        let inv = AveragedInverter::new("bess", &mut c, t, &InverterParams::default()).unwrap();
+        let inv = c.add(inv);
+        for (k, (&n, r)) in t.iter().zip([1.0, 1.5, 0.8]).enumerate() {
+            c.add(Resistor::new(&format!("r{k}"), n, 0, r * zb).unwrap());
+        }
+        let mut sim = Simulation::new(c, DT).unwrap();
+        let mut pis: Vec<Pi> = (0..4).map(|_| Pi::new(4.0 * zb, 100.0 * zb, TS)).collect();
+        let mut notches: Vec<Notch> = (0..4).map(|_| Notch::new(120.0, q, TS)).collect();
+        let t_step = 0.3;
+        let mut pending = [0.0; 3];
+        let mut trace = Vec::new();
+        let mut k = 0u64;
+        while sim.time() < 1.0 {
+            if k & 1 == 0 {
+                let tn = sim.time();
+                sim.component_mut::<AveragedInverter>(inv)
+                    .unwrap()
+                    .set_command(pending);
+                let i = clarke(sim.component::<AveragedInverter>(inv).unwrap().currents());
+                let th = 2.0 * PI * 60.0 * tn;
+                let amp = if tn < t_step { 0.5 } else { 0.6 } * ib;
+                let r = reference(amp, tn);
+                let e = [r[0] - i[0], r[1] - i[1]];
+                trace.push((tn, (e[0] * e[0] + e[1] * e[1]).sqrt() / ib));
+                let pos = park([i[0], i[1]], th);
+                let neg = park([i[0], i[1]], -th);
+                let meas = [pos[0], pos[1], neg[0], neg[1]];
+                let refs = [amp, 0.0, 0.0, 0.0];
+                let mut u = [0.0; 4];
+                for j in 0..4 {
+                    let f = notches[j].step(meas[j]);
+                    u[j] = pis[j].step(refs[j] - f);
+                }
+                let vp = inverse_park([u[0], u[1]], th);
+                let vn = inverse_park([u[2], u[3]], -th);
+                pending = inverse_clarke([vp[0] + vn[0], vp[1] + vn[1], 0.0]);
+            }
+            sim.step().unwrap();
+            k += 1;
+        }
+        let ts = settling(&trace, t_step, 0.02 * 0.1);
+        let final_err = trace
+            .iter()
+            .filter(|(t, _)| *t > 0.9)
+            .map(|x| x.1)
+            .fold(0.0, f64::max);
+        let peak = trace
+            .iter()
+            .filter(|(t, _)| *t >= t_step)
+            .map(|x| x.1)
+            .fold(0.0, f64::max);
+        results.push((q, ts, peak, final_err));
+        assert!(ts < 0.6, "Q = {q}: settling {ts} s");
+        assert!(final_err < 2e-3 * 0.1, "Q = {q}: final error {final_err}");
+    }
+    for (q, ts, peak, fe) in &results {
+        println!(
+            "dq PI + notch, Q = {q:.3}: 2 % settling {:.1} ms, peak error {:.3} pu, final error {:.1e} pu",
+            ts * 1e3,
+            peak,
+            fe
+        );
+    }
+}

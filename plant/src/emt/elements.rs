@@ -739,6 +739,11 @@ impl Component for TheveninSource {
     fn discontinuity(&mut self, t: f64) -> bool {
         self.waves.iter().any(|w| w.jumps_near(t, self.h))
     }
+    fn set_time(&mut self, t: f64) {
+        self.t_last = t;
+        self.load_emf(t + self.h);
+        self.port.set_emf(&self.e_buf);
+    }
     fn can_switch(&self) -> bool {
         self.waves
             .iter()

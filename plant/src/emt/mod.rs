@@ -159,6 +159,9 @@ pub trait Component: Any + Send {
     fn discontinuity(&mut self, _t: f64) -> bool {
         false
     }
+    /// The simulation clock was set to `t` (before stepping): components that evaluate
+    /// their sources ahead of the step reload them.
+    fn set_time(&mut self, _t: f64) {}
     /// Whether [`Component::discontinuity`] can ever be true.
     fn can_switch(&self) -> bool {
         false
@@ -548,6 +551,9 @@ impl Simulation {
     pub fn set_time(&mut self, t: f64) {
         self.t0 = t - self.steps as f64 * self.dt;
         self.t_now = t;
+        for c in self.circuit.comps.iter_mut() {
+            c.set_time(t);
+        }
     }
 
     /// Integration step, s.
