@@ -368,3 +368,25 @@ fn breaker_chops_dc_inductor_current_without_chatter() {
     assert!(worst < 1e-6 * i0);
     assert!(vmax.is_finite());
 }
+
+/// Errors name what is wrong: a node reached only by a current source is singular and
+/// named; a negative resistance names its component.
+#[test]
+fn errors_name_the_node_and_the_component() {
+    use plant::emt::elements::CurrentSource;
+    use plant::emt::EmtError;
+    let mut c = Circuit::new();
+    let a = c.node("a", 1);
+    let f = c.node("float", 2);
+    c.add(Resistor::new("r", a, 0, 1.0).unwrap());
+    c.add(CurrentSource::controlled("i", &[0], &[f]).unwrap());
+    match Simulation::new(c, DT) {
+        Err(EmtError::Singular { node }) => assert_eq!(node, "float.2"),
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a floating node was accepted"),
+    }
+    match Resistor::new("load7", 1, 0, -2.0) {
+        Err(e) => assert!(e.to_string().starts_with("load7: "), "{e}"),
+        Ok(_) => panic!("negative resistance accepted"),
+    }
+}

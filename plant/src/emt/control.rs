@@ -834,6 +834,38 @@ mod tests {
         );
     }
 
+    /// Steady-state initialisation: a PR set to oscillate freely reproduces its 60 Hz
+    /// output with zero error; a biquad set to a sinusoidal state continues the steady
+    /// state; a notch set to a DC state passes the DC value.
+    #[test]
+    fn steady_state_initialisation() {
+        let mut pr = Pr::new(4.0, 200.0, 60.0, TS);
+        let u = Complex64::from_polar(37.0, 0.4);
+        pr.set_free_oscillation(u);
+        let w0 = 2.0 * PI * 60.0 * TS;
+        for k in 0..2000 {
+            let y = pr.step(0.0);
+            let want = (u * Complex64::from_polar(1.0, w0 * k as f64)).re;
+            assert!((y - want).abs() < 1e-9 * 37.0, "k = {k}: {y} vs {want}");
+        }
+        let mut n = Notch::new(120.0, 0.7, TS);
+        let x = Complex64::from_polar(2.0, -1.1);
+        let mut bq = *n.biquad();
+        bq.set_sinusoidal_state(x, 45.0, TS);
+        let h = bq.response(45.0, TS);
+        let w = 2.0 * PI * 45.0 * TS;
+        for k in 0..500 {
+            let xk = (x * Complex64::from_polar(1.0, w * k as f64)).re;
+            let want = (h * x * Complex64::from_polar(1.0, w * k as f64)).re;
+            let y = bq.step(xk);
+            assert!((y - want).abs() < 1e-12, "k = {k}: {y} vs {want}");
+        }
+        n.set_dc_state(3.5);
+        for _ in 0..100 {
+            assert!((n.step(3.5) - 3.5).abs() < 1e-12);
+        }
+    }
+
     /// Per-unit base of DESIGN section 1.
     #[test]
     fn bess_base() {
