@@ -6,11 +6,12 @@
 //! ```text
 //! cargo run --release -p ems --example day_ahead_bench -- [--interval-s 300,60]
 //!     [--repeat 5] [--export DIR] [--load FILE] [--pv FILE] [--no-round]
+//!     [--soc-pct INITIAL,FINAL_MIN]
 //! ```
 //!
 //! Problem: the default IEEE 123 groups (ems::groups), the load multiplier profile on
 //! the feeder's nominal loads, PV = profile x 5000 kW, BESS 2 MVA / 4 MWh, SOC 10-90 %,
-//! 50 % at 07:00 and at least 50 % at 19:00, efficiencies 0.95, PUF <= 0.55 (Y-Yg + GT),
+//! 50 % at 07:00 and at least 50 % at 19:00 (`--soc-pct`), efficiencies 0.95, PUF <= 0.55 (Y-Yg + GT),
 //! feeder reactive balance = minus the capacitors' rated kvar, losses 0 (the plant
 //! coupling is not in yet). Two variants: `socp` (rating cone, L1 ramp) and `lp` (rating
 //! as an inscribed 32-gon, L1 ramp), the one HiGHS checks.
@@ -29,7 +30,13 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-fn problem(load: &Path, pv: &Path, dt_s: f64, rating: RatingModel) -> DispatchProblem {
+fn problem(
+    load: &Path,
+    pv: &Path,
+    dt_s: f64,
+    rating: RatingModel,
+    soc: (f64, f64),
+) -> DispatchProblem {
     let net = plant::dss::read_file(&root().join("scenarios/ieee123/IEEE123Master.dss"))
         .expect("IEEE 123")
         .network;
@@ -43,8 +50,8 @@ fn problem(load: &Path, pv: &Path, dt_s: f64, rating: RatingModel) -> DispatchPr
         .expect("resample PV");
     let demand = demand_from_profile(&nominal, &load_r).expect("demand");
     let mut bess = Bess::new(2000.0, 4000.0);
-    bess.soc_initial_pct = 50.0;
-    bess.terminal = TerminalSoc::AtLeast { soc_pct: 50.0 };
+    bess.soc_initial_pct = soc.0;
+    bess.terminal = TerminalSoc::AtLeast { soc_pct: soc.1 };
     let mut p =
         DispatchProblem::from_demand(dt_s, &demand, pv_r.pv_available_kw(5000.0).unwrap(), bess);
     p.start = Some(w.start.format("%Y-%m-%dT%H:%M:%S").to_string());
@@ -62,6 +69,7 @@ fn main() {
     let mut load = root().join("profiles/load_ckt24_summer_peak_day.csv");
     let mut pv = root().join("profiles/pv_opendss_1day_1s_solar2_1min.csv");
     let mut round = true;
+    let mut soc = (50.0, 50.0);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -78,6 +86,15 @@ fn main() {
             "--load" => load = PathBuf::from(args.next().unwrap()),
             "--pv" => pv = PathBuf::from(args.next().unwrap()),
             "--no-round" => round = false,
+            "--soc-pct" => {
+                let v: Vec<f64> = args
+                    .next()
+                    .unwrap()
+                    .split(',')
+                    .map(|s| s.parse().unwrap())
+                    .collect();
+                soc = (v[0], v[1]);
+            }
             other => panic!("unknown argument {other}"),
         }
     }
@@ -88,7 +105,7 @@ fn main() {
             ("lp", RatingModel::Polygon { sides: 32 }),
         ] {
             let t0 = Instant::now();
-            let p = problem(&load, &pv, dt, rating);
+            let p = problem(&load, &pv, dt, rating, soc);
             let t_build = t0.elapsed().as_secs_f64();
             let opts = SolveOptions {
                 round_blocks: round,
@@ -143,11 +160,16 @@ fn main() {
             );
             if let Some(dir) = &export {
                 std::fs::create_dir_all(dir).unwrap();
-                let f = dir.join(format!("ieee123_{name}_{dt:.0}s.json"));
+                let tag = if soc == (50.0, 50.0) {
+                    String::new()
+                } else {
+                    format!("_soc{:.0}-{:.0}", soc.0, soc.1)
+                };
+                let f = dir.join(format!("ieee123_{name}_{dt:.0}s{tag}.json"));
                 std::fs::write(&f, p.to_json()).unwrap();
                 // The relaxed optimum (what the Python solvers compute: no block rounding).
                 let r = p.solve_with(&relaxed).unwrap();
-                let f2 = dir.join(format!("ieee123_{name}_{dt:.0}s.objective.json"));
+                let f2 = dir.join(format!("ieee123_{name}_{dt:.0}s{tag}.objective.json"));
                 std::fs::write(
                     &f2,
                     serde_json::json!({

@@ -72,8 +72,11 @@
 //!
 //! A problem that clarabel reports primal infeasible (or that fails to converge) is solved
 //! again with non-negative slack variables on the SOC bounds, the terminal SOC, the PUF
-//! limit, the rating and the sequence cone, each penalised at `slack_per_kwh` (per kWh,
-//! or per pu-h of the per-phase rating for power rows). The plan is returned with
+//! limit, the rating and the sequence cone, each penalised at `slack_per_kwh` (per kWh of
+//! SOC, per kVAh of rating excess, per pu-h of PUF or sequence excess times the per-phase
+//! rating). A second solve then caps every slack at what the first needed and optimises
+//! the original objective alone, so that the plan is accurate at its own scale
+//! (lexicographic: least penalised slack first). The plan is returned with
 //! [`PlanStatus::WithSlack`] and its [`Plan::violations`] name each interval, constraint
 //! and amount (from the independent checker [`check_plan`]). Every clarabel status is
 //! mapped explicitly (see [`DispatchProblem::solve_with`]).
@@ -1020,6 +1023,8 @@ struct Built {
     dis0: usize,
     /// (row offset in the whole A, meta) of the first row of each reported constraint.
     meta: Vec<(usize, Meta)>,
+    /// Slack variables, in a fixed order (empty without slack).
+    slack_vars: Vec<usize>,
 }
 
 struct Scale {
@@ -1027,7 +1032,15 @@ struct Scale {
     p_base: f64,
 }
 
-fn build(pr: &DispatchProblem, fixed: &[Vec<Option<f64>>], slack: bool) -> Built {
+/// `caps`: in the second phase of a best-effort solve, the slack found in the first
+/// phase; each slack is then bounded by its cap and costs nothing, so that the original
+/// objective is optimised at its own scale (lexicographic: least slack, then the rest).
+fn build(
+    pr: &DispatchProblem,
+    fixed: &[Vec<Option<f64>>],
+    slack: bool,
+    caps: Option<&[f64]>,
+) -> Built {
     let t_n = pr.intervals();
     let sc = Scale {
         p_base: pr.bess.phase_rating_kva(),
@@ -1133,7 +1146,11 @@ fn build(pr: &DispatchProblem, fixed: &[Vec<Option<f64>>], slack: bool) -> Built
         }
         _ => {}
     }
-    let m = pr.slack_penalty();
+    let m = if caps.is_some() {
+        0.0
+    } else {
+        pr.slack_penalty()
+    };
     if slack {
         for t in 0..t_n {
             q[s_min0 + t] += m;
@@ -1401,7 +1418,8 @@ fn build(pr: &DispatchProblem, fixed: &[Vec<Option<f64>>], slack: bool) -> Built
             ));
         }
     }
-    // Slack signs.
+    // Slack signs (and caps).
+    let mut slack_vars: Vec<usize> = Vec::new();
     if slack {
         let mut all: Vec<usize> = Vec::new();
         all.extend(s_min0..s_min0 + t_n);
@@ -1415,9 +1433,15 @@ fn build(pr: &DispatchProblem, fixed: &[Vec<Option<f64>>], slack: bool) -> Built
         if seq_any {
             all.extend(s_seq0..s_seq0 + t_n);
         }
-        for j in all {
+        for &j in &all {
             ineq.push(&[(j, -1.0)], 0.0);
         }
+        if let Some(caps) = caps {
+            for (&j, &cap) in all.iter().zip(caps) {
+                ineq.push(&[(j, 1.0)], cap);
+            }
+        }
+        slack_vars = all;
     }
 
     // Assemble A = [eq; ineq; soc].
@@ -1480,6 +1504,7 @@ fn build(pr: &DispatchProblem, fixed: &[Vec<Option<f64>>], slack: bool) -> Built
         ch0,
         dis0,
         meta,
+        slack_vars,
     }
 }
 
@@ -1509,15 +1534,17 @@ struct Stats {
     size: (usize, usize),
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     pr: &DispatchProblem,
     fixed: &[Vec<Option<f64>>],
     slack: bool,
+    caps: Option<&[f64]>,
     opts: &SolveOptions,
     stage: &str,
     stats: &mut Stats,
 ) -> Result<(Built, Outcome), ProblemError> {
-    let built = build(pr, fixed, slack);
+    let built = build(pr, fixed, slack, caps);
     let mut refine = opts.iterative_refinement;
     loop {
         let outcome = run_clarabel(&built, opts, refine, stage, stats)?;
@@ -1637,7 +1664,7 @@ fn solve_stage(
     stats: &mut Stats,
 ) -> Result<Option<Stage>, ProblemError> {
     if !slack {
-        let (built, out) = run(pr, fixed, false, opts, stage, stats)?;
+        let (built, out) = run(pr, fixed, false, None, opts, stage, stats)?;
         match out {
             Outcome::Solved { x, z, almost } => {
                 return Ok(Some(Stage {
@@ -1662,26 +1689,54 @@ fn solve_stage(
         }
     }
     let stage_s = format!("{stage}+slack");
-    let (built, out) = run(pr, fixed, true, opts, &stage_s, stats)?;
-    match out {
-        Outcome::Solved { x, z, almost } => Ok(Some(Stage {
-            built,
-            x,
-            z,
-            almost,
+    let (built, out) = run(pr, fixed, true, None, opts, &stage_s, stats)?;
+    let (x, z, almost) = match out {
+        Outcome::Solved { x, z, almost } => (x, z, almost),
+        Outcome::Infeasible => {
+            return Err(ProblemError::Solver {
+                stage: stage_s,
+                status: "PrimalInfeasible (with slack: inconsistent fixings)".into(),
+                iterations: stats.iterations,
+            })
+        }
+        Outcome::Failed(st) => {
+            return Err(ProblemError::Solver {
+                stage: stage_s,
+                status: format!("{st:?}"),
+                iterations: stats.iterations,
+            })
+        }
+    };
+    // Second phase: slack capped at what the first phase needed (plus 1e-7 pu), original
+    // objective only. Falls back to the first phase's plan if it does not solve.
+    let caps: Vec<f64> = built
+        .slack_vars
+        .iter()
+        .map(|&j| x[j].max(0.0) * (1.0 + 1e-8) + 1e-7)
+        .collect();
+    let stage_2 = format!("{stage}+slack capped");
+    let (built2, out2) = run(pr, fixed, true, Some(&caps), opts, &stage_2, stats)?;
+    if let Outcome::Solved {
+        x: x2,
+        z: z2,
+        almost: almost2,
+    } = out2
+    {
+        return Ok(Some(Stage {
+            built: built2,
+            x: x2,
+            z: z2,
+            almost: almost2,
             slack: true,
-        })),
-        Outcome::Infeasible => Err(ProblemError::Solver {
-            stage: stage_s,
-            status: "PrimalInfeasible (with slack: inconsistent fixings)".into(),
-            iterations: stats.iterations,
-        }),
-        Outcome::Failed(st) => Err(ProblemError::Solver {
-            stage: stage_s,
-            status: format!("{st:?}"),
-            iterations: stats.iterations,
-        }),
+        }));
     }
+    Ok(Some(Stage {
+        built,
+        x,
+        z,
+        almost,
+        slack: true,
+    }))
 }
 
 fn shed_values(pr: &DispatchProblem, st: &Stage) -> Vec<Vec<f64>> {
@@ -1991,10 +2046,12 @@ pub fn objective_of(pr: &DispatchProblem, plan: &Plan) -> ObjectiveTerms {
     for v in &plan.violations {
         o.slack += match v.constraint {
             ConstraintKind::SocMin | ConstraintKind::SocMax | ConstraintKind::TerminalSoc => {
-                m * v.amount / pb
+                m * v.amount
             }
-            ConstraintKind::Rating => m * dt_h * v.amount / pb,
-            ConstraintKind::Puf | ConstraintKind::Sequence => m * dt_h * v.amount,
+            ConstraintKind::Rating => m * dt_h * v.amount,
+            // PUF and sequence slack are in pu of their limit; one unit weighs like one
+            // per-phase rating of power.
+            ConstraintKind::Puf | ConstraintKind::Sequence => m * dt_h * v.amount * pb,
             _ => 0.0,
         };
     }
