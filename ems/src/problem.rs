@@ -16,7 +16,7 @@
 //!
 //! | variable | meaning | bounds |
 //! |---|---|---|
-//! | `c[t]` | PV curtailed, kW | 0..=PV[t] |
+//! | `c[t]` | PV curtailed, kW | `0..=PV[t]` |
 //! | `x[g,t]` | fraction of group g shed | 0..=max_fraction (critical: fixed 0; block groups: relaxed, then rounded and fixed) |
 //! | `P[t,k]`, `Q[t,k]` | BESS output per phase (positive = to the feeder) | free |
 //! | `ch[t]`, `dis[t]` | charge and discharge power, kW | >= 0 |

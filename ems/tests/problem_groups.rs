@@ -230,7 +230,7 @@ fn demand_from_each_profile_kind() {
         demand_from_profile(&nominal, &r),
         Err(GroupError::MissingGroupColumn { .. })
     ));
-    let bad = format!("{}", text.replacen("head_a_kw", "nosuch_kw", 1));
+    let bad = text.replacen("head_a_kw", "nosuch_kw", 1);
     let p = parse_profile(&bad, Path::new("bad.csv"), ProfileKind::GroupKw).unwrap();
     let r = p.resample(&p.default_window(), 3600.0).unwrap();
     assert!(matches!(

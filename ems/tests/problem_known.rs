@@ -122,8 +122,8 @@ fn empty_battery_at_0700_sheds_exactly_the_deficit_lowest_priority_first() {
     p.weights = exact_weights();
     p.loss_kw = vec![[5.0, 5.0, 5.0]; t];
     let plan = checked(&p);
-    for i in 0..t {
-        let deficit = (600.0 + 15.0 - pv[i]).max(0.0);
+    for (i, pv_kw) in pv.iter().enumerate() {
+        let deficit = (600.0 + 15.0 - pv_kw).max(0.0);
         let low = shed_kw(&p, &plan, 0, i);
         let high = shed_kw(&p, &plan, 1, i);
         println!("interval {i}: deficit {deficit:.1} kW, shed low {low:.6} high {high:.6} kW");
@@ -155,8 +155,8 @@ fn full_battery_at_noon_curtails_exactly_the_surplus() {
     p.start = Some("2019-06-21T12:00:00".into());
     p.weights = exact_weights();
     let plan = checked(&p);
-    for i in 0..t {
-        let surplus = (pv[i] - 600.0).max(0.0);
+    for (i, pv_kw) in pv.iter().enumerate() {
+        let surplus = (pv_kw - 600.0).max(0.0);
         println!(
             "interval {i}: surplus {surplus:.1} kW, curtailed {:.6} kW",
             plan.curtail_kw[i]
