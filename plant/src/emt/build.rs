@@ -8,6 +8,9 @@
 //!   [`IdealVoltageSource`] when both impedances are zero;
 //! - `Line`: a [`PiLine`] (a terminal that is open leaves its end on private nodes when the
 //!   line has shunt capacitance, otherwise the line carries no current and is left out);
+//!   the half shunt capacitances of all lines ending at a bus are summed into one
+//!   [`ShuntCapacitance`] per bus (the same circuit with fewer components) unless
+//!   [`NetworkOptions::per_line_shunts`];
 //! - `Transformer`: [`Transformer`] (taps as they stand: regulators at fixed taps);
 //! - `Load`: an [`ImpedanceLoad`] at rated voltage, whatever its model (constant-power
 //!   and constant-current loads are approximated by their rated-voltage impedance; a
@@ -23,12 +26,15 @@
 //! ```
 
 use super::elements::{
-    IdealVoltageSource, ImpedanceLoad, PiLine, ShuntCapacitor, TheveninSource, Waveform,
+    IdealVoltageSource, ImpedanceLoad, PiLine, ShuntCapacitance, ShuntCapacitor, TheveninSource,
+    Waveform,
 };
 use super::transformer::{Transformer, TransformerOptions};
 use super::{Circuit, ComponentId, EmtError, GROUND};
+use crate::linalg::RMat;
 use crate::network::{Connection, Network};
 use crate::phasor::yprim;
+use std::collections::HashMap;
 
 /// Options for [`Circuit::add_network`].
 #[derive(Debug, Clone, Default)]
@@ -39,6 +45,10 @@ pub struct NetworkOptions {
     pub load_mult: Option<f64>,
     /// Options for every transformer.
     pub transformer: TransformerOptions,
+    /// Keep each line's shunt capacitance in its own pi section instead of summing the
+    /// half-sections of all lines at a bus into one shunt per bus (the default; the same
+    /// circuit, fewer components).
+    pub per_line_shunts: bool,
 }
 
 /// Which component each network element became: (index in the network's list, id).
@@ -54,7 +64,13 @@ pub struct NetworkMap {
     pub loads: Vec<(usize, ComponentId)>,
     /// Capacitors.
     pub capacitors: Vec<(usize, ComponentId)>,
+    /// The per-bus sums of the lines' half shunt capacitances (unless
+    /// [`NetworkOptions::per_line_shunts`]).
+    pub line_shunts: Vec<ComponentId>,
 }
+
+/// Conductor nodes at a bus and (node, node, C) entries of the lines ending there.
+type ShuntEntries = (Vec<usize>, Vec<(usize, usize, f64)>);
 
 fn pad(given: &[u32], want: usize) -> Vec<u32> {
     let mut v = given.to_vec();
@@ -124,6 +140,7 @@ impl Circuit {
             let tr = Transformer::from_transformer(t, &wn, f, &opts.transformer)?;
             map.transformers.push((i, self.add(tr)));
         }
+        let mut shunts: HashMap<String, ShuntEntries> = HashMap::new();
         for (i, ln) in net.lines.iter().enumerate().filter(|(_, l)| l.enabled) {
             if !ln.closed[0] && !ln.closed[1] {
                 continue;
@@ -145,8 +162,45 @@ impl Circuit {
                     ends.push((0..ln.phases).map(|_| self.internal_node(&name)).collect());
                 }
             }
-            let pl = PiLine::from_line(ln, &ends[0], &ends[1])?;
+            let lump = !opts.per_line_shunts && ln.closed[0] && ln.closed[1] && has_c;
+            let pl = PiLine::from_line_with(ln, &ends[0], &ends[1], !lump)?;
             map.lines.push((i, self.add(pl)));
+            if lump {
+                let half = PiLine::half_shunt(ln);
+                for (end, term) in ends.iter().zip([&ln.bus1, &ln.bus2]) {
+                    let entry = shunts
+                        .entry(term.bus.clone())
+                        .or_insert_with(|| (Vec::new(), Vec::new()));
+                    for a in 0..ln.phases {
+                        for b in 0..ln.phases {
+                            entry.1.push((end[a], end[b], half.get(a, b)));
+                        }
+                        if !entry.0.contains(&end[a]) {
+                            entry.0.push(end[a]);
+                        }
+                    }
+                }
+            }
+        }
+        let mut buses: Vec<_> = shunts.into_iter().collect();
+        buses.sort_by(|a, b| a.0.cmp(&b.0));
+        for (bus, (nodes, entries)) in buses {
+            let nodes: Vec<usize> = nodes.into_iter().filter(|&n| n != GROUND).collect();
+            if nodes.is_empty() {
+                continue;
+            }
+            let mut c = RMat::zeros(nodes.len());
+            for (a, b, v) in entries {
+                if let (Some(i), Some(j)) = (
+                    nodes.iter().position(|&n| n == a),
+                    nodes.iter().position(|&n| n == b),
+                ) {
+                    c.set(i, j, c.get(i, j) + v);
+                }
+            }
+            let g = vec![GROUND; nodes.len()];
+            let sc = ShuntCapacitance::new(&format!("LineShunts.{bus}"), &nodes, &g, &c)?;
+            map.line_shunts.push(self.add(sc));
         }
         for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
             let want = match (ld.conn, ld.phases) {

@@ -446,6 +446,17 @@ impl PiLine {
         bus1: &[usize],
         bus2: &[usize],
     ) -> Result<Self, EmtError> {
+        Self::from_line_with(line, bus1, bus2, true)
+    }
+
+    /// As [`PiLine::from_line`]; with `shunt = false` the shunt capacitance is left out
+    /// (the caller lumps it per bus, see [`PiLine::half_shunt`]).
+    pub fn from_line_with(
+        line: &network::Line,
+        bus1: &[usize],
+        bus2: &[usize],
+        shunt: bool,
+    ) -> Result<Self, EmtError> {
         let name = format!("Line.{}", line.name);
         let len = line.length_m;
         if !(len > 0.0 && line.x_frequency_hz > 0.0) {
@@ -458,8 +469,17 @@ impl PiLine {
         let l = line
             .x_ohm_per_m
             .scaled(len / (2.0 * PI * line.x_frequency_hz));
-        let c = line.c_f_per_m.scaled(len);
+        let c = if shunt {
+            line.c_f_per_m.scaled(len)
+        } else {
+            RMat::zeros(line.phases)
+        };
         Self::new(&name, bus1, bus2, &r, &l, &c)
+    }
+
+    /// Half the shunt capacitance matrix of a line (what sits at each end), F.
+    pub fn half_shunt(line: &network::Line) -> RMat {
+        line.c_f_per_m.scaled(0.5 * line.length_m)
     }
 
     /// Series currents (bus1 -> bus2), A.

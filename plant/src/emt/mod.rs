@@ -44,6 +44,23 @@
 //! component's state to the sinusoidal steady state of a set of node phasors, so a
 //! simulation can start from a power-flow solution.
 //!
+//! # Modules
+//!
+//! - [`port`]: the companion models (multiport R-L with EMF, C, G through an incidence
+//!   matrix) every component is made of;
+//! - [`elements`]: R, L, C, coupled R-L and C matrices, pi lines, Thevenin and ideal
+//!   voltage sources, current sources, breakers, impedance loads, capacitor banks;
+//! - [`transformer`]: multi-winding transformers from the network data;
+//! - [`inverter`]: the averaged three-leg inverter with its DC link;
+//! - [`build`]: a circuit from a [`crate::network::Network`], node for node;
+//! - [`control`]: the discrete controllers (PR, PI, notch, PLL, droop, secondary).
+//!
+//! # Cost per step
+//!
+//! One forward/backward substitution with the stored factors plus, per component, a few
+//! small dense products (`2 nb^2 + 2 nnz(K)` multiply-adds for an R-L port, `nb^2 +
+//! 2 nnz(K)` for a C port); the `emt` benchmark in `plant/benches` measures it.
+//!
 //! # Example: an R-L circuit switched onto a DC source
 //!
 //! ```

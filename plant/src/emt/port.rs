@@ -157,7 +157,7 @@ fn sparse_k(k: &[f64], nb: usize, nodes: &[usize]) -> Vec<(usize, usize, f64)> {
 const GROUND_NODE: usize = 0;
 
 /// `y = M x` for a small square M (order n), unrolled for the usual orders.
-#[inline]
+#[inline(always)]
 fn sq_matvec(m: &[f64], n: usize, x: &[f64], y: &mut [f64]) {
     match n {
         1 => y[0] = m[0] * x[0],
