@@ -64,6 +64,27 @@ pub enum RawCommand {
         #[arg(long, default_value_t = 3.0)]
         vuf_pct: f64,
     },
+    /// Day-ahead plan: PV curtailment and load shedding under the battery's power,
+    /// energy and unbalance limits, checked against the plant's power flow.
+    Plan {
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Load profile (CSV, per unit of the feeder's nominal loads); default: the
+        /// scenario's `ems.load_profile`, else the shipped summer day.
+        #[arg(long)]
+        load: Option<PathBuf>,
+        /// PV profile (CSV, per unit of the PV rating); default: the scenario's, else the
+        /// shipped clear summer day.
+        #[arg(long)]
+        pv: Option<PathBuf>,
+        /// Unbalance limit model (default: the scenario's).
+        #[arg(long, value_parser = ["puf", "sequence"])]
+        limit: Option<String>,
+        /// Output directory (created if missing).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -109,6 +130,23 @@ pub enum Config {
     Limits(LimitsConfig),
     /// `gfems calibrate`.
     Calibrate(CalibrateConfig),
+    /// `gfems plan`.
+    Plan(PlanConfig),
+}
+
+/// Checked `plan` arguments.
+#[derive(Debug)]
+pub struct PlanConfig {
+    /// The scenario.
+    pub scenario: ems::scenario::Scenario,
+    /// Load profile; exists.
+    pub load: PathBuf,
+    /// PV profile; exists.
+    pub pv: PathBuf,
+    /// Limit model.
+    pub limit: ems::scenario::LimitModel,
+    /// Output directory (exists or was created).
+    pub out: PathBuf,
 }
 
 /// Which outputs a limits run writes.
@@ -254,6 +292,33 @@ impl Config {
                     out,
                     all_configs,
                     output,
+                })
+            }
+            RawCommand::Plan {
+                scenario,
+                load,
+                pv,
+                limit,
+                out,
+            } => {
+                let scenario = read_scenario(&scenario)?;
+                let (dl, dp) = ems::day_ahead::default_profiles(&scenario);
+                let load = load.unwrap_or(dl);
+                let pv = pv.unwrap_or(dp);
+                check_input(&load)?;
+                check_input(&pv)?;
+                let limit = match limit.as_deref() {
+                    Some("sequence") => ems::scenario::LimitModel::Sequence,
+                    Some(_) => ems::scenario::LimitModel::Puf,
+                    None => scenario.ems.limit,
+                };
+                make_out_dir(&out)?;
+                Config::Plan(PlanConfig {
+                    scenario,
+                    load,
+                    pv,
+                    limit,
+                    out,
                 })
             }
             RawCommand::Calibrate {

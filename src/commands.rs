@@ -1,7 +1,8 @@
 //! The subcommands, run on a checked [`Config`].
 
 use crate::cli::{
-    BenchPowerflowConfig, CalibrateConfig, Config, LimitsConfig, LimitsOutput, PowerflowConfig,
+    BenchPowerflowConfig, CalibrateConfig, Config, LimitsConfig, LimitsOutput, PlanConfig,
+    PowerflowConfig,
 };
 use anyhow::{Context, Result};
 use num_complex::Complex64;
@@ -18,7 +19,81 @@ pub fn run(config: Config) -> Result<()> {
         Config::BenchPowerflow(c) => bench_powerflow(&c),
         Config::Limits(c) => limits(&c),
         Config::Calibrate(c) => calibrate(&c),
+        Config::Plan(c) => plan(&c),
     }
+}
+
+/// A plan was written but needed slack on some constraint (exit code 3).
+#[derive(Debug, thiserror::Error)]
+#[error("the day cannot be served within every limit: the plan in {out} has slack on {count} constraint(s), the largest: {largest}")]
+pub struct PlanWithSlack {
+    /// Output directory.
+    pub out: String,
+    /// Violations.
+    pub count: usize,
+    /// The largest violation.
+    pub largest: String,
+}
+
+fn plan(c: &PlanConfig) -> Result<()> {
+    eprintln!(
+        "gfems: planning {} from {} and {}",
+        c.scenario.name,
+        c.load.display(),
+        c.pv.display()
+    );
+    let d = ems::day_ahead::plan(&c.scenario, &c.load, &c.pv, Some(c.limit))
+        .context("day-ahead planning")?;
+    write_atomic(&c.out.join("plan.csv"), &ems::report::plan_csv(&d))?;
+    write_atomic(
+        &c.out.join("plan.json"),
+        &ems::report::plan_json(&d, &c.scenario.name),
+    )?;
+    write_atomic(&c.out.join("plan.svg"), &ems::report::plan_svg(&d))?;
+    let t = &d.plan.totals;
+    println!(
+        "{} intervals of {:.0} s, limit {:?}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh; max PUF {:.3}, max VUF {:.2} % (plant); status {:?}; {} plant-coupling pass(es), max |P_plan - P_plant| {:.1} kW; {:.2} s",
+        d.problem.intervals(),
+        d.problem.dt_s,
+        d.limit,
+        d.puf_limit.map(|p| format!(" (PUF <= {p:.3})")).unwrap_or_default(),
+        t.served_kwh,
+        t.shed_kwh,
+        t.curtailed_kwh,
+        d.plan.puf.iter().copied().fold(0.0, f64::max),
+        d.plant.iter().map(|p| p.vuf_pct).fold(0.0, f64::max),
+        d.plan.status,
+        d.passes,
+        d.coupling_error_kw,
+        d.wall_s
+    );
+    for b in d.plan.binding.iter().take(8) {
+        println!(
+            "binding: {:?}{} intervals {}-{} (max dual {:.3})",
+            b.constraint,
+            b.phase
+                .map(|p| format!(" phase {}", p.letter()))
+                .unwrap_or_default(),
+            b.first_interval,
+            b.last_interval,
+            b.max_dual
+        );
+    }
+    println!("wrote {}", c.out.display());
+    if d.plan.status == ems::problem::PlanStatus::WithSlack {
+        return Err(PlanWithSlack {
+            out: c.out.display().to_string(),
+            count: d.plan.violations.len(),
+            largest: d
+                .plan
+                .violations
+                .first()
+                .map(|v| v.to_string())
+                .unwrap_or_default(),
+        }
+        .into());
+    }
+    Ok(())
 }
 
 /// Writes `text` to `path` atomically (temporary file in the same directory, renamed).

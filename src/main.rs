@@ -1,7 +1,9 @@
 //! `gfems`: energy management for islanded, battery-formed microgrids.
 //!
 //! Exit codes: 0 success; 1 an input, model or solution error (the cause chain is
-//! printed); 2 a command-line usage error.
+//! printed); 2 a command-line or scenario error found before any work; 3 a plan that
+//! could only be made with slack on some limit (written, with the binding constraints
+//! named).
 
 mod cli;
 mod commands;
@@ -24,7 +26,11 @@ fn main() -> ExitCode {
             for cause in e.chain().skip(1) {
                 eprintln!("  caused by: {cause}");
             }
-            ExitCode::from(1)
+            if e.downcast_ref::<commands::PlanWithSlack>().is_some() {
+                ExitCode::from(3)
+            } else {
+                ExitCode::from(1)
+            }
         }
     }
 }

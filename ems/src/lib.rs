@@ -6,16 +6,20 @@
 //! - [`scenario`]: everything a run needs (TOML, serde), with the reference paper's
 //!   defaults;
 //! - [`problem`]: the dispatch optimisation (clarabel);
+//! - [`day_ahead`]: the day-ahead plan with the plant in the loop;
 //! - [`limits`]: PUF-VUF curves, power-unbalance limit tables and the sequence model;
+//! - [`report`]: plan files (CSV, JSON, SVG);
 //! - [`svg`]: the charts of the reports.
 
 // Index loops over intervals and phases read like the formulation they implement.
 #![allow(clippy::needless_range_loop)]
 
+pub mod day_ahead;
 pub mod groups;
 pub mod limits;
 pub mod problem;
 pub mod profile;
+pub mod report;
 pub mod scenario;
 pub mod svg;
 

@@ -84,6 +84,9 @@ pub struct Scenario {
     /// Optional PV plant.
     #[serde(default = "default_pv")]
     pub pv: Option<PvSection>,
+    /// The scheduler's settings.
+    #[serde(default)]
+    pub ems: EmsSection,
     /// Where the scenario file is (paths are relative to its directory); not in the file.
     #[serde(skip)]
     pub origin: PathBuf,
@@ -317,6 +320,76 @@ impl Default for PvSection {
     }
 }
 
+/// The unbalance limit the scheduler enforces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LimitModel {
+    /// PUF within the limit of the PUF-VUF table (the paper's method, linear).
+    Puf,
+    /// VUF within its limit through the plant's sequence model (a second-order cone).
+    Sequence,
+}
+
+/// The scheduler.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EmsSection {
+    /// Dispatch interval, s.
+    pub interval_s: f64,
+    /// Window start, local time `HH:MM`.
+    pub window_start: String,
+    /// Window end, local time `HH:MM`.
+    pub window_end: String,
+    /// Unbalance-limit model.
+    pub limit: LimitModel,
+    /// VUF limit, % (paper's four-wire VUF at the PCC).
+    pub vuf_limit_pct: f64,
+    /// PUF limit, ratio; absent: taken from the plant's PUF-VUF sweep at `vuf_limit_pct`
+    /// (worst case on the feeder, as `gfems table`).
+    pub puf_limit: Option<f64>,
+    /// Least SOC at the end of the window, % (absent: free).
+    pub terminal_soc_pct: Option<f64>,
+    /// Cost per kWh of PV curtailed.
+    pub curtail_per_kwh: f64,
+    /// Cost per kWh of battery throughput.
+    pub throughput_per_kwh: f64,
+    /// Ramp penalty per kW of change of a phase power between intervals.
+    pub ramp_per_kw: f64,
+    /// Sides of the polygon replacing the apparent-power cone (0 = exact cone).
+    pub rating_polygon_sides: usize,
+    /// Load groups; absent: the IEEE 123 default grouping when the feeder has its loads,
+    /// else one continuous group per phase.
+    pub groups: Option<Vec<crate::groups::LoadGroup>>,
+    /// Default load profile (per unit of the nominal loads), relative to the scenario.
+    pub load_profile: Option<PathBuf>,
+    /// Default PV profile (per unit of the PV rating), relative to the scenario.
+    pub pv_profile: Option<PathBuf>,
+    /// Plant-coupling passes at most (losses and feeder vars from the power flow).
+    pub coupling_passes: usize,
+}
+
+impl Default for EmsSection {
+    fn default() -> Self {
+        Self {
+            interval_s: 300.0,
+            window_start: "07:00".into(),
+            window_end: "19:00".into(),
+            limit: LimitModel::Puf,
+            vuf_limit_pct: 3.0,
+            puf_limit: None,
+            terminal_soc_pct: None,
+            curtail_per_kwh: 0.1,
+            throughput_per_kwh: 0.02,
+            ramp_per_kw: 1e-4,
+            rating_polygon_sides: 0,
+            groups: None,
+            load_profile: None,
+            pv_profile: None,
+            coupling_passes: 4,
+        }
+    }
+}
+
 fn default_pv() -> Option<PvSection> {
     Some(PvSection::default())
 }
@@ -341,6 +414,12 @@ impl Scenario {
         s.origin = path.to_path_buf();
         s.check()?;
         Ok(s)
+    }
+
+    /// A path from the scenario, resolved against the scenario's directory.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        let dir = self.origin.parent().unwrap_or(Path::new("."));
+        dir.join(p)
     }
 
     /// The feeder master file, resolved against the scenario's directory.
@@ -463,6 +542,53 @@ impl Scenario {
                     format!("must be in (0, 1], got {}", p.power_factor),
                 ));
             }
+        }
+        let e = &self.ems;
+        pos("ems.interval_s", e.interval_s)?;
+        if e.interval_s < 1.0 || e.interval_s > 3600.0 {
+            return Err(self.err(
+                "ems.interval_s",
+                format!("must be within 1..3600 s, got {}", e.interval_s),
+            ));
+        }
+        for (k, v) in [
+            ("ems.window_start", &e.window_start),
+            ("ems.window_end", &e.window_end),
+        ] {
+            if chrono::NaiveTime::parse_from_str(v, "%H:%M").is_err() {
+                return Err(self.err(k, format!("`{v}` is not a time HH:MM")));
+            }
+        }
+        if !(e.vuf_limit_pct > 0.0 && e.vuf_limit_pct < 20.0) {
+            return Err(self.err(
+                "ems.vuf_limit_pct",
+                format!("must be in (0, 20) %, got {}", e.vuf_limit_pct),
+            ));
+        }
+        if let Some(p) = e.puf_limit {
+            if !(p > 0.0 && p <= 2.0) {
+                return Err(self.err("ems.puf_limit", format!("must be in (0, 2], got {p}")));
+            }
+        }
+        if let Some(t) = e.terminal_soc_pct {
+            if !(b.soc_min_pct..=b.soc_max_pct).contains(&t) {
+                return Err(self.err(
+                    "ems.terminal_soc_pct",
+                    format!("{t} % is outside [soc_min_pct, soc_max_pct]"),
+                ));
+            }
+        }
+        nonneg("ems.curtail_per_kwh", e.curtail_per_kwh)?;
+        nonneg("ems.throughput_per_kwh", e.throughput_per_kwh)?;
+        nonneg("ems.ramp_per_kw", e.ramp_per_kw)?;
+        if e.rating_polygon_sides != 0 && e.rating_polygon_sides < 4 {
+            return Err(self.err(
+                "ems.rating_polygon_sides",
+                "must be 0 (cone) or at least 4".into(),
+            ));
+        }
+        if e.coupling_passes == 0 {
+            return Err(self.err("ems.coupling_passes", "must be at least 1".into()));
         }
         if self.feeder.pcc_bus.trim().is_empty() {
             return Err(self.err("feeder.pcc_bus", "must not be empty".into()));

@@ -157,6 +157,12 @@ impl Chart {
 
     /// Renders the chart as a standalone SVG document of the given size (px).
     pub fn render(&self, width: f64, height: f64) -> String {
+        self.render_with_id(width, height, "plot")
+    }
+
+    /// Like [`Chart::render`] with the clip-path id `id` (unique per document when
+    /// several charts are stacked).
+    pub fn render_with_id(&self, width: f64, height: f64, id: &str) -> String {
         let (ml, mr, mt, mb) = (70.0, 20.0, 40.0, 55.0);
         let (pw, ph) = (width - ml - mr, height - mt - mb);
         let ((x0, x1), (y0, y1)) = self.ranges();
@@ -211,7 +217,7 @@ impl Chart {
         }
         let _ = writeln!(
             o,
-            "<clipPath id=\"plot\"><rect x=\"{ml}\" y=\"{mt}\" width=\"{pw}\" height=\"{ph}\"/></clipPath><g clip-path=\"url(#plot)\">"
+            "<clipPath id=\"{id}\"><rect x=\"{ml}\" y=\"{mt}\" width=\"{pw}\" height=\"{ph}\"/></clipPath><g clip-path=\"url(#{id})\">"
         );
         for s in &self.series {
             let pts: Vec<(f64, f64)> = s
@@ -241,6 +247,25 @@ impl Chart {
         o.push_str("</svg>\n");
         o
     }
+}
+
+/// Several charts stacked vertically in one SVG document, each `width` x `height`.
+pub fn stack(charts: &[Chart], width: f64, height: f64) -> String {
+    let total = height * charts.len() as f64;
+    let mut o = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width}\" height=\"{total}\" viewBox=\"0 0 {width} {total}\">\n"
+    );
+    for (i, c) in charts.iter().enumerate() {
+        let inner = c.render_with_id(width, height, &format!("plot{i}"));
+        let inner = inner.replacen(
+            "<svg ",
+            &format!("<svg x=\"0\" y=\"{}\" ", height * i as f64),
+            1,
+        );
+        o.push_str(&inner);
+    }
+    o.push_str("</svg>\n");
+    o
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {

@@ -269,6 +269,12 @@ fn pcc_load(name: &str, bus: &str, phase: u32, kv_ll: f64) -> Load {
     }
 }
 
+/// A single-phase constant-power probe load of zero power at `bus` on `phase`, for
+/// [`sequence_model_at`].
+pub fn probe_load(name: &str, bus: &str, phase: u32, kv_ll: f64) -> Load {
+    pcc_load(name, bus, phase, kv_ll)
+}
+
 /// Phase shares of a load's power (wye 1-phase: its phase; delta 1-phase: half to each
 /// of its two phases; 3-phase: a third each).
 pub fn phase_shares(l: &Load) -> [f64; 3] {
@@ -702,23 +708,42 @@ fn rotate_to_v1(s: &PccState, x: Complex64, vbase: f64) -> [f64; 2] {
 }
 
 /// Linearises (V2, V0) at the PCC about the operating point `p_pu` (pu of S/3, before
-/// losses) at power factor `pf` by central differences of the BESS phase powers (probe
-/// loads of +-1 % of S/3 at the PCC, the resulting change of the measured BESS powers as
-/// the independent variables).
+/// losses) at power factor `pf`: [`sequence_model_at`] on the case's own probes.
 pub fn sequence_model(
     case: &PlantCase,
     p_pu: [f64; 3],
     pf: f64,
 ) -> Result<SequenceModel, UnbalanceError> {
     let mut c = case.clone();
-    let base = c.solve_point(p_pu, pf)?;
-    let vbase = base.v_seq.positive.norm() / base.v1_pu;
-    let sph = c.s_phase_va;
-    let h = 0.01 * sph;
+    c.solve_point(p_pu, pf)?;
     let probes = c.pcc_loads;
+    let handles = c.handles.clone();
+    sequence_model_at(&mut c.pf, &handles, probes)
+}
+
+/// Linearises (V2, V0) at the PCC about the present operating point of `pf` by central
+/// differences of the BESS phase powers: the single-phase probe loads `probes` at the
+/// PCC (one per phase) are moved by +-1 % of S/3 in P and in Q, and the resulting change
+/// of the measured BESS powers is the independent variable. The probes are restored.
+pub fn sequence_model_at(
+    pf: &mut PowerFlow,
+    handles: &BessHandles,
+    probes: [usize; 3],
+) -> Result<SequenceModel, UnbalanceError> {
+    let solve = |pf: &mut PowerFlow, what: &str| {
+        pf.solve().map_err(|source| UnbalanceError::Solve {
+            case: what.into(),
+            source,
+        })
+    };
+    solve(pf, "sequence-model operating point")?;
+    let base = bess::measure(pf, handles)?;
+    let vbase = base.v_seq.positive.norm() / base.v1_pu;
+    let sph = handles.rating_va / 3.0;
+    let h = 0.01 * sph;
     let baseline: Vec<(f64, f64)> = probes
         .iter()
-        .map(|&i| (c.pf.network().loads[i].p_w, c.pf.network().loads[i].q_var))
+        .map(|&i| (pf.network().loads[i].p_w, pf.network().loads[i].q_var))
         .collect();
     let obs = |s: &PccState| -> ([f64; 6], [f64; 4]) {
         let x = [
@@ -733,6 +758,7 @@ pub fn sequence_model(
         let v0 = rotate_to_v1(&base, s.v_seq.zero, vbase);
         (x, [v2[0], v2[1], v0[0], v0[1]])
     };
+    let start_v = pf.voltages().to_vec();
     let mut dx = [[0.0; 6]; 6];
     let mut dy = [[0.0; 6]; 4];
     for j in 0..6 {
@@ -745,13 +771,11 @@ pub fn sequence_model(
             } else {
                 (p0 + sign * h, q0)
             };
-            c.pf.set_load_power(probes[k], p, q);
-            c.pf.solve().map_err(|source| UnbalanceError::Solve {
-                case: "sequence-model probe".into(),
-                source,
-            })?;
-            res.push(obs(&bess::measure(&c.pf, &c.handles)?));
-            c.pf.set_load_power(probes[k], p0, q0);
+            pf.set_load_power(probes[k], p, q);
+            pf.set_voltages(&start_v);
+            solve(pf, "sequence-model probe")?;
+            res.push(obs(&bess::measure(pf, handles)?));
+            pf.set_load_power(probes[k], p0, q0);
         }
         for i in 0..6 {
             dx[i][j] = res[0].0[i] - res[1].0[i];
@@ -760,6 +784,8 @@ pub fn sequence_model(
             dy[i][j] = res[0].1[i] - res[1].1[i];
         }
     }
+    pf.set_voltages(&start_v);
+    solve(pf, "sequence-model operating point")?;
     // J = dY dX^-1 (6x6 real inverse through the complex helper).
     let mut m = crate::linalg::CMat::zeros(6);
     for i in 0..6 {

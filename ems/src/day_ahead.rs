@@ -1,0 +1,535 @@
+//! Day-ahead planning with the plant in the loop.
+//!
+//! 1. The scenario's feeder is islanded and the BESS plant attached ([`plant::bess`]); the
+//!    load groups' nominal per-phase demand comes from the feeder's loads, the demand per
+//!    interval from the load profile, the PV available from the PV profile.
+//! 2. The unbalance limit: `puf` takes the PUF limit of the plant's PUF-VUF sweep on the
+//!    feeder at the scenario's VUF limit (or the scenario's own `ems.puf_limit`);
+//!    `sequence` bounds `||(V2, V0)|| <= VUF_max V1` through the plant's sequence model,
+//!    linearised at each interval's operating point.
+//! 3. The dispatch problem ([`crate::problem`]) is solved; then every interval's planned
+//!    operating point (groups shed, PV curtailed) is solved in the plant's power flow, and
+//!    the per-phase losses `loss_k = P_bess,k - (served_k - PV_used / 3)` and the feeder's
+//!    own reactive balance `Q_feeder,k = Q_bess,k - served Q_k` (capacitors, line charging,
+//!    voltage-dependent loads) are fed back into the problem, which is solved again, until
+//!    the plan's BESS powers agree with the plant's within 0.5 % of the per-phase rating
+//!    (or `ems.coupling_passes` is reached).
+//!
+//! The result carries, per interval, the plant's own BESS P and Q, PUF, VUF and node
+//! voltage range at the planned operating point.
+//!
+//! ```no_run
+//! use ems::{day_ahead, scenario::Scenario};
+//! let s = Scenario::from_file("scenarios/ieee123-yyg-gt.toml".as_ref()).unwrap();
+//! let d = day_ahead::plan(&s, "profiles/load_ckt24_summer_peak_day.csv".as_ref(),
+//!     "profiles/pv_tmy3_greensboro_clear_summer.csv".as_ref(), None).unwrap();
+//! println!("shed {:.0} kWh", d.plan.totals.shed_kwh);
+//! ```
+
+use crate::groups::{self, GroupDemand, LoadGroup, Phase, ShedMode};
+use crate::problem::{
+    self, Bess, DispatchProblem, Plan, Ramp, RatingModel, SequenceCone, TerminalSoc, Weights,
+};
+use crate::profile::{self, ProfileKind, Resampled, Window};
+use crate::scenario::{LimitModel, Scenario};
+use num_complex::Complex64;
+use plant::bess::{self, BessHandles};
+use plant::network::Network;
+use plant::phasor::PowerFlow;
+use plant::unbalance::{self, PlantCase, SweepSettings};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Errors of day-ahead planning.
+#[derive(Debug, thiserror::Error)]
+pub enum DayAheadError {
+    /// A profile is unreadable or invalid.
+    #[error(transparent)]
+    Profile(#[from] Box<profile::ProfileError>),
+    /// Group definitions do not fit the feeder.
+    #[error(transparent)]
+    Groups(#[from] Box<groups::GroupError>),
+    /// The feeder or the plant could not be built.
+    #[error(transparent)]
+    Limits(#[from] Box<crate::limits::LimitsError>),
+    /// The plant failed at an operating point.
+    #[error("plant at interval {interval}: {message}")]
+    Plant {
+        /// Interval index.
+        interval: usize,
+        /// Cause.
+        message: String,
+    },
+    /// The problem could not be built or solved.
+    #[error(transparent)]
+    Problem(#[from] Box<problem::ProblemError>),
+    /// The profiles do not cover the window or disagree in length.
+    #[error("{0}")]
+    Window(String),
+}
+
+/// The plant's view of one planned interval.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PlantInterval {
+    /// BESS active power per phase at the PCC, kW.
+    pub p_kw: [f64; 3],
+    /// BESS reactive power per phase at the PCC, kvar.
+    pub q_kvar: [f64; 3],
+    /// PUF of the BESS phase powers.
+    pub puf: f64,
+    /// VUF at the PCC, % (paper definition).
+    pub vuf_pct: f64,
+    /// Lowest phase-node voltage of the feeder, pu.
+    pub v_min_pu: f64,
+    /// Highest phase-node voltage of the feeder, pu.
+    pub v_max_pu: f64,
+    /// Positive-sequence PCC voltage, pu.
+    pub v1_pu: f64,
+}
+
+/// A day-ahead plan with its plant check.
+#[derive(Debug, Clone)]
+pub struct DayAhead {
+    /// The problem as last solved (with the plant's losses and feeder vars).
+    pub problem: DispatchProblem,
+    /// The plan.
+    pub plan: Plan,
+    /// The plant at each planned interval.
+    pub plant: Vec<PlantInterval>,
+    /// Group names in problem order.
+    pub group_names: Vec<String>,
+    /// Interval start times (local).
+    pub times: Vec<chrono::NaiveDateTime>,
+    /// PUF limit enforced (puf model), or the VUF limit's PUF equivalent for reports.
+    pub puf_limit: Option<f64>,
+    /// VUF limit, %.
+    pub vuf_limit_pct: f64,
+    /// Limit model.
+    pub limit: LimitModel,
+    /// Plant-coupling passes made.
+    pub passes: usize,
+    /// Largest |P_plan - P_plant| over intervals and phases after the last pass, kW.
+    pub coupling_error_kw: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+}
+
+/// The groups of a scenario on its feeder: the scenario's own, the IEEE 123 default when
+/// it fits, else one continuous group per phase (every load by its main phase).
+pub fn groups_for(s: &Scenario, feeder: &Network) -> Vec<LoadGroup> {
+    if let Some(g) = &s.ems.groups {
+        return g.clone();
+    }
+    let ieee = groups::ieee123_default_groups();
+    if groups::nominal_per_phase(feeder, &ieee).is_ok() {
+        return ieee;
+    }
+    let mut by_phase: [Vec<String>; 3] = Default::default();
+    for l in feeder.loads.iter().filter(|l| l.enabled) {
+        let sh = groups::load_phase_shares(l).unwrap_or([1.0 / 3.0; 3]);
+        let k = (0..3).max_by(|&a, &b| sh[a].total_cmp(&sh[b])).unwrap_or(0);
+        by_phase[k].push(l.name.clone());
+    }
+    by_phase
+        .into_iter()
+        .enumerate()
+        .filter(|(_, v)| !v.is_empty())
+        .map(|(k, loads)| LoadGroup {
+            name: format!("phase_{}", Phase::ALL[k].letter()),
+            loads,
+            phases: None,
+            priority: 5.0,
+            critical: false,
+            shed: ShedMode::Continuous { max_fraction: 1.0 },
+        })
+        .collect()
+}
+
+/// The dispatch window of a scenario on the profile's date.
+pub fn window_for(s: &Scenario, p: &profile::Profile) -> Result<Window, DayAheadError> {
+    let date = p.default_window().start.date();
+    let t = |hm: &str| {
+        chrono::NaiveTime::parse_from_str(hm, "%H:%M")
+            .map_err(|e| DayAheadError::Window(format!("window time {hm}: {e}")))
+    };
+    Ok(Window::new(
+        date.and_time(t(&s.ems.window_start)?),
+        date.and_time(t(&s.ems.window_end)?),
+    ))
+}
+
+/// The plant for planning: the islanded feeder with the BESS plant, compiled.
+#[derive(Debug, Clone)]
+pub struct PlanningPlant {
+    /// Compiled power flow.
+    pub pf: PowerFlow,
+    /// BESS handles.
+    pub handles: BessHandles,
+    /// Per group (problem order): the member loads' indices and rated (W, var).
+    pub members: Vec<Vec<(usize, f64, f64)>>,
+    /// Rated power per phase of the BESS, kVA.
+    pub s_phase_kva: f64,
+    /// Zero-power probe loads at the PCC (sequence-model linearisation).
+    pub probes: [usize; 3],
+}
+
+impl PlanningPlant {
+    /// Builds the plant for the groups.
+    pub fn new(
+        s: &Scenario,
+        feeder: &Network,
+        groups: &[LoadGroup],
+    ) -> Result<Self, DayAheadError> {
+        let mut net = feeder.clone();
+        let spec = s.plant_spec();
+        let kv_lv = spec.transformer.v_lv_v / 1000.0;
+        if !net
+            .options
+            .voltage_bases_kv
+            .iter()
+            .any(|b| (b - kv_lv).abs() < 1e-9)
+        {
+            net.options.voltage_bases_kv.push(kv_lv);
+        }
+        let handles = bess::attach(&mut net, &spec).map_err(|e| DayAheadError::Plant {
+            interval: 0,
+            message: e.to_string(),
+        })?;
+        let first = net.loads.len();
+        for (k, tag) in ["a", "b", "c"].iter().enumerate() {
+            net.loads.push(unbalance::probe_load(
+                &format!("probe_{tag}"),
+                &handles.pcc_bus,
+                k as u32 + 1,
+                spec.transformer.v_hv_v / 1000.0,
+            ));
+        }
+        let members = groups
+            .iter()
+            .map(|g| {
+                g.loads
+                    .iter()
+                    .filter_map(|name| {
+                        let lower = name.to_ascii_lowercase();
+                        net.loads
+                            .iter()
+                            .position(|l| l.name == lower)
+                            .map(|i| (i, net.loads[i].p_w, net.loads[i].q_var))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut pf = PowerFlow::new(&net).map_err(|e| DayAheadError::Plant {
+            interval: 0,
+            message: e.to_string(),
+        })?;
+        pf.set_max_iterations(100);
+        Ok(Self {
+            pf,
+            handles,
+            members,
+            s_phase_kva: s.bess.rating_kva / 3.0,
+            probes: [first, first + 1, first + 2],
+        })
+    }
+
+    /// Solves the plant at an operating point: load multiplier `m` on every member's
+    /// rating, each group's shed fraction, PV output (kW, total).
+    pub fn solve(
+        &mut self,
+        interval: usize,
+        m: &[f64],
+        shed: &[f64],
+        pv_kw: f64,
+    ) -> Result<PlantInterval, DayAheadError> {
+        for (g, mem) in self.members.iter().enumerate() {
+            let f = m[g] * (1.0 - shed[g]);
+            for &(i, p, q) in mem {
+                self.pf.set_load_power(i, p * f, q * f);
+            }
+        }
+        if let Some(pv) = self.handles.pv {
+            self.pf
+                .set_inverter_power(pv, Complex64::new(pv_kw * 1e3, 0.0));
+        }
+        self.pf.solve().map_err(|e| DayAheadError::Plant {
+            interval,
+            message: e.to_string(),
+        })?;
+        let st = bess::measure(&self.pf, &self.handles).map_err(|e| DayAheadError::Plant {
+            interval,
+            message: e.to_string(),
+        })?;
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (n, v) in self.pf.nodes().iter().zip(self.pf.voltages()) {
+            if n.node >= 1
+                && n.node <= 3
+                && !n.bus.starts_with("bess_")
+                && !n.bus.starts_with("gt_")
+            {
+                let pu = v.norm() / n.vbase_v;
+                lo = lo.min(pu);
+                hi = hi.max(pu);
+            }
+        }
+        Ok(PlantInterval {
+            p_kw: st.p_w.map(|x| x / 1e3),
+            q_kvar: st.q_var.map(|x| x / 1e3),
+            puf: st.puf,
+            vuf_pct: st.vuf * 100.0,
+            v_min_pu: lo,
+            v_max_pu: hi,
+            v1_pu: st.v1_pu,
+        })
+    }
+}
+
+/// The PUF limit of the scenario: its own, or the worst case of the plant's sweep on the
+/// feeder at its VUF limit.
+pub fn puf_limit(s: &Scenario, feeder: &Network) -> Result<f64, DayAheadError> {
+    if let Some(p) = s.ems.puf_limit {
+        return Ok(p);
+    }
+    let spec = s.plant_spec();
+    let wrap = |e: unbalance::UnbalanceError| DayAheadError::Plant {
+        interval: 0,
+        message: e.to_string(),
+    };
+    let case = PlantCase::feeder(feeder, &spec).map_err(wrap)?;
+    let pts = unbalance::sweep(&case, &SweepSettings::default()).map_err(wrap)?;
+    Ok(unbalance::limits(&pts, s.ems.vuf_limit_pct / 100.0).0.puf)
+}
+
+fn read(
+    path: &Path,
+    kind: ProfileKind,
+    s: &Scenario,
+    dt: f64,
+) -> Result<(Resampled, Window), DayAheadError> {
+    let p = profile::read_profile(path, kind).map_err(Box::new)?;
+    let w = window_for(s, &p)?;
+    let r = p.resample(&w, dt).map_err(Box::new)?;
+    Ok((r, w))
+}
+
+/// The problem for a day from the scenario and resampled profiles (no plant coupling).
+pub fn build_problem(
+    s: &Scenario,
+    feeder: &Network,
+    groups: &[LoadGroup],
+    load: &Resampled,
+    pv: &Resampled,
+) -> Result<(DispatchProblem, Vec<GroupDemand>), DayAheadError> {
+    if load.len() != pv.len() {
+        return Err(DayAheadError::Window(format!(
+            "the load profile {} gives {} intervals and the PV profile {} gives {}",
+            load.file.display(),
+            load.len(),
+            pv.file.display(),
+            pv.len()
+        )));
+    }
+    let nominal = groups::nominal_per_phase(feeder, groups).map_err(Box::new)?;
+    let demand = groups::demand_from_profile(&nominal, load).map_err(Box::new)?;
+    let pv_kw = pv
+        .pv_available_kw(s.pv.as_ref().map_or(0.0, |p| p.kva))
+        .unwrap_or_else(|| vec![0.0; load.len()]);
+    let b = &s.bess;
+    let mut bess = Bess::new(b.rating_kva, b.energy_kwh);
+    bess.soc_min_pct = b.soc_min_pct;
+    bess.soc_max_pct = b.soc_max_pct;
+    bess.soc_initial_pct = b.soc_initial_pct;
+    bess.eta_charge = b.charge_efficiency;
+    bess.eta_discharge = b.discharge_efficiency;
+    bess.terminal = match s.ems.terminal_soc_pct {
+        Some(soc_pct) => TerminalSoc::AtLeast { soc_pct },
+        None => TerminalSoc::Free,
+    };
+    let mut pr = DispatchProblem::from_demand(load.dt_s, &demand, pv_kw, bess);
+    pr.start = Some(load.start.format("%Y-%m-%dT%H:%M:%S").to_string());
+    pr.rating = match s.ems.rating_polygon_sides {
+        0 => RatingModel::Cone,
+        n => RatingModel::Polygon { sides: n },
+    };
+    pr.weights = Weights {
+        curtail_per_kwh: s.ems.curtail_per_kwh,
+        throughput_per_kwh: s.ems.throughput_per_kwh,
+        ramp: if s.ems.ramp_per_kw > 0.0 {
+            Ramp::L1 {
+                per_kw: s.ems.ramp_per_kw,
+            }
+        } else {
+            Ramp::None
+        },
+        slack_per_kwh: None,
+    };
+    Ok((pr, demand))
+}
+
+/// The multiplier of each group's nominal demand in interval t (demand / nominal).
+fn multipliers(demand: &[GroupDemand], nominal: &[[f64; 3]], t: usize) -> Vec<f64> {
+    demand
+        .iter()
+        .zip(nominal)
+        .map(|(d, n)| {
+            let tot: f64 = n.iter().sum();
+            if tot > 0.0 {
+                d.p_kw[t].iter().sum::<f64>() / tot
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// Sequence cone of one interval from the sequence model at the plant's operating point.
+pub fn sequence_cone(
+    m: &unbalance::SequenceModel,
+    s_phase_kva: f64,
+    vuf_limit: f64,
+) -> SequenceCone {
+    let u0 = [
+        m.p_w[0] / 1e3,
+        m.p_w[1] / 1e3,
+        m.p_w[2] / 1e3,
+        m.q_var[0] / 1e3,
+        m.q_var[1] / 1e3,
+        m.q_var[2] / 1e3,
+    ];
+    let y0 = [m.v2_pu[0], m.v2_pu[1], m.v0_pu[0], m.v0_pu[1]];
+    let rows: Vec<[f64; 6]> = m
+        .jacobian
+        .iter()
+        .map(|r| r.map(|x| x / s_phase_kva))
+        .collect();
+    let offset: Vec<f64> = (0..4)
+        .map(|i| y0[i] - (0..6).map(|j| rows[i][j] * u0[j]).sum::<f64>())
+        .collect();
+    SequenceCone {
+        name: "v2_v0_pu".into(),
+        rows,
+        offset,
+        bound: vuf_limit * m.v1_pu,
+    }
+}
+
+/// Plans a day: reads the profiles, builds and solves the problem with the plant in the
+/// loop (module doc). `limit` overrides the scenario's limit model.
+pub fn plan(
+    s: &Scenario,
+    load_csv: &Path,
+    pv_csv: &Path,
+    limit: Option<LimitModel>,
+) -> Result<DayAhead, DayAheadError> {
+    let t0 = Instant::now();
+    let limit = limit.unwrap_or(s.ems.limit);
+    let feeder = crate::limits::islanded_feeder(s).map_err(Box::new)?;
+    let groups = groups_for(s, &feeder);
+    let dt = s.ems.interval_s;
+    let (load, _) = read(load_csv, ProfileKind::LoadPerUnit, s, dt)?;
+    let (pv, _) = read(pv_csv, ProfileKind::PvPerUnit, s, dt)?;
+    let (mut pr, demand) = build_problem(s, &feeder, &groups, &load, &pv)?;
+    let nominal: Vec<[f64; 3]> = groups::nominal_per_phase(&feeder, &groups)
+        .map_err(Box::new)?
+        .iter()
+        .map(|g| g.p_kw)
+        .collect();
+    let vuf_limit = s.ems.vuf_limit_pct / 100.0;
+    let puf = match limit {
+        LimitModel::Puf => Some(puf_limit(s, &feeder)?),
+        LimitModel::Sequence => None,
+    };
+    pr.puf_max = puf;
+    let mut plant = PlanningPlant::new(s, &feeder, &groups)?;
+    let n = pr.intervals();
+    let times: Vec<chrono::NaiveDateTime> = (0..n).map(|t| load.interval_start(t)).collect();
+    let mut passes = 0;
+    let mut plan;
+    let mut checks;
+    let mut err_kw;
+    loop {
+        passes += 1;
+        plan = pr.solve().map_err(Box::new)?;
+        checks = Vec::with_capacity(n);
+        let mut loss = Vec::with_capacity(n);
+        let mut qf = Vec::with_capacity(n);
+        let mut cones = Vec::new();
+        err_kw = 0.0f64;
+        for t in 0..n {
+            let m = multipliers(&demand, &nominal, t);
+            let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[t]).collect();
+            let pv_used = pr.pv_avail_kw[t] - plan.curtail_kw[t];
+            let st = plant.solve(t, &m, &shed, pv_used)?;
+            let mut l = [0.0; 3];
+            let mut q = [0.0; 3];
+            for k in 0..3 {
+                let served: f64 = pr
+                    .groups
+                    .iter()
+                    .zip(&shed)
+                    .map(|(g, x)| (1.0 - x) * g.p_kw[t][k])
+                    .sum();
+                let served_q: f64 = pr
+                    .groups
+                    .iter()
+                    .zip(&shed)
+                    .map(|(g, x)| (1.0 - x) * g.q_kvar[t][k])
+                    .sum();
+                l[k] = st.p_kw[k] - (served - pv_used / 3.0);
+                q[k] = st.q_kvar[k] - served_q;
+                err_kw = err_kw.max((st.p_kw[k] - plan.p_kw[t][k]).abs());
+            }
+            if limit == LimitModel::Sequence {
+                let m = unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
+                    .map_err(|e| DayAheadError::Plant {
+                    interval: t,
+                    message: e.to_string(),
+                })?;
+                cones.push(sequence_cone(&m, plant.s_phase_kva, vuf_limit));
+            }
+            loss.push(l);
+            qf.push(q);
+            checks.push(st);
+        }
+        let converged = err_kw <= 0.005 * plant.s_phase_kva;
+        if converged || passes >= s.ems.coupling_passes {
+            break;
+        }
+        pr.loss_kw = loss;
+        pr.q_feeder_kvar = qf;
+        if limit == LimitModel::Sequence {
+            pr.sequence = cones;
+        }
+    }
+    Ok(DayAhead {
+        problem: pr,
+        plan,
+        plant: checks,
+        group_names: groups.iter().map(|g| g.name.clone()).collect(),
+        times,
+        puf_limit: puf,
+        vuf_limit_pct: s.ems.vuf_limit_pct,
+        limit,
+        passes,
+        coupling_error_kw: err_kw,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Default profile paths of a scenario (its `ems.load_profile`/`pv_profile`, else the
+/// shipped summer day).
+pub fn default_profiles(s: &Scenario) -> (PathBuf, PathBuf) {
+    let load = s
+        .ems
+        .load_profile
+        .as_ref()
+        .map(|p| s.resolve(p))
+        .unwrap_or_else(|| s.resolve(Path::new("../profiles/load_ckt24_summer_peak_day.csv")));
+    let pv = s
+        .ems
+        .pv_profile
+        .as_ref()
+        .map(|p| s.resolve(p))
+        .unwrap_or_else(|| s.resolve(Path::new("../profiles/pv_tmy3_greensboro_clear_summer.csv")));
+    (load, pv)
+}
