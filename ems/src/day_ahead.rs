@@ -182,15 +182,6 @@ impl PlanningPlant {
     ) -> Result<Self, DayAheadError> {
         let mut net = feeder.clone();
         let spec = s.plant_spec();
-        let kv_lv = spec.transformer.v_lv_v / 1000.0;
-        if !net
-            .options
-            .voltage_bases_kv
-            .iter()
-            .any(|b| (b - kv_lv).abs() < 1e-9)
-        {
-            net.options.voltage_bases_kv.push(kv_lv);
-        }
         let handles = bess::attach(&mut net, &spec).map_err(|e| DayAheadError::Plant {
             interval: 0,
             message: e.to_string(),

@@ -366,6 +366,13 @@ pub fn attach(net: &mut Network, spec: &BessPlantSpec) -> Result<BessHandles, Be
     spec.validate()?;
     let t = &spec.transformer;
     let pcc = spec.pcc_bus.to_ascii_lowercase();
+    // The plant brings its own voltage levels; per-unit results need them as bases.
+    for kv in [t.v_lv_v / 1000.0, t.v_hv_v / 1000.0] {
+        let bases = &mut net.options.voltage_bases_kv;
+        if !bases.iter().any(|b| (b - kv).abs() < 1e-9 * kv.max(1.0)) {
+            bases.push(kv);
+        }
+    }
     let f = net.options.base_frequency_hz;
     // The inverter: balanced EMFs against a floating star point (three-wire).
     let zsrc = Complex64::new(1e-7, 1e-6);

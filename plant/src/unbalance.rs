@@ -311,26 +311,12 @@ impl PlantCase {
     pub fn lumped(spec: &BessPlantSpec, frequency_hz: f64) -> Result<Self, UnbalanceError> {
         let mut net = Network::new("lumped");
         net.options.base_frequency_hz = frequency_hz;
-        net.options.voltage_bases_kv = vec![
-            spec.transformer.v_lv_v / 1000.0,
-            spec.transformer.v_hv_v / 1000.0,
-        ];
         Self::build(net, spec, NetworkKind::Pcc)
     }
 
     /// The plant on an islanded feeder (its own sources already disabled).
     pub fn feeder(islanded: &Network, spec: &BessPlantSpec) -> Result<Self, UnbalanceError> {
-        let mut net = islanded.clone();
-        let kv_lv = spec.transformer.v_lv_v / 1000.0;
-        if !net
-            .options
-            .voltage_bases_kv
-            .iter()
-            .any(|b| (b - kv_lv).abs() < 1e-9)
-        {
-            net.options.voltage_bases_kv.push(kv_lv);
-        }
-        Self::build(net, spec, NetworkKind::Feeder)
+        Self::build(islanded.clone(), spec, NetworkKind::Feeder)
     }
 
     fn build(

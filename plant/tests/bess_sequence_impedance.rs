@@ -17,7 +17,6 @@ fn par(a: Complex64, b: Complex64) -> Complex64 {
 /// (Z1, Z2, Z0) at the PCC, ohm, by injecting 1 A sequence sets.
 fn measured(spec: &BessPlantSpec) -> [Complex64; 3] {
     let mut net = Network::new("plant");
-    net.options.voltage_bases_kv = vec![0.48, 4.16];
     let h = bess::attach(&mut net, spec).unwrap();
     let pf = PowerFlow::new(&net).unwrap();
     let k: Vec<usize> = (1..=3)
