@@ -314,6 +314,25 @@ pub struct DispatchProblem {
     /// BESS per-phase P in the interval before the window (ramp reference), kW.
     #[serde(default)]
     pub initial_p_kw: Option<[f64; 3]>,
+    /// Shed fractions fixed from outside, `shed_fixed[group][interval]` (`None` = free);
+    /// empty = none. The real-time scheduler holds discrete blocks with it for their
+    /// minimum on and off times.
+    #[serde(default)]
+    pub shed_fixed: Vec<Vec<Option<f64>>>,
+    /// Soft lower target on the SOC at the end of the window (no constraint: a cost per
+    /// kWh short), e.g. the day-ahead SOC as the real-time horizon's guidance.
+    #[serde(default)]
+    pub soc_target: Option<SocTarget>,
+}
+
+/// A soft lower target on the stored energy at the end of the window: each kWh short of
+/// `soc_pct` costs `per_kwh` in the objective.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SocTarget {
+    /// Target SOC, % of capacity.
+    pub soc_pct: f64,
+    /// Cost per kWh short of the target (>= 0).
+    pub per_kwh: f64,
 }
 
 /// Constraint families, as named in reports.
@@ -495,12 +514,15 @@ pub struct ObjectiveTerms {
     pub ramp: f64,
     /// Slack penalty (best-effort plans).
     pub slack: f64,
+    /// Cost of the shortfall below the soft SOC target ([`DispatchProblem::soc_target`]).
+    #[serde(default)]
+    pub soc_target: f64,
 }
 
 impl ObjectiveTerms {
     /// Sum of the terms.
     pub fn total(&self) -> f64 {
-        self.shed + self.curtail + self.throughput + self.ramp + self.slack
+        self.shed + self.curtail + self.throughput + self.ramp + self.slack + self.soc_target
     }
 }
 
@@ -578,6 +600,10 @@ pub struct Plan {
     pub binding: Vec<Binding>,
     /// Largest `min(charge, discharge)` in the solver's raw solution, kW.
     pub max_simultaneous_kw: f64,
+    /// Marginal value of one more kWh stored at the start of each interval (objective
+    /// units per kWh, e.g. the priority of the load it would save from shedding): the
+    /// multiplier of that interval's SOC-dynamics row.
+    pub soc_value_per_kwh: Vec<f64>,
 }
 
 /// Why a problem could not be built or solved.
@@ -683,6 +709,8 @@ impl DispatchProblem {
             sequence: Vec::new(),
             weights: Weights::default(),
             initial_p_kw: None,
+            shed_fixed: Vec::new(),
+            soc_target: None,
         }
     }
 
@@ -929,6 +957,52 @@ impl DispatchProblem {
                 ));
             }
         }
+        if !self.shed_fixed.is_empty() && self.shed_fixed.len() != self.groups.len() {
+            return Err(invalid(
+                "shed_fixed",
+                format!(
+                    "{} groups, expected {} (or none)",
+                    self.shed_fixed.len(),
+                    self.groups.len()
+                ),
+            ));
+        }
+        for (gi, row) in self.shed_fixed.iter().enumerate() {
+            if !row.is_empty() && row.len() != t {
+                return Err(invalid(
+                    format!("shed_fixed[{gi}]"),
+                    format!("{} intervals, expected {t} (or none)", row.len()),
+                ));
+            }
+            let g = &self.groups[gi];
+            let hi = if g.critical {
+                0.0
+            } else {
+                g.shed.max_fraction()
+            };
+            for (i, v) in row.iter().enumerate() {
+                if let Some(v) = v {
+                    if !(v.is_finite() && (0.0..=hi + 1e-12).contains(v)) {
+                        return Err(invalid(
+                            format!("shed_fixed[{gi}][{i}] ({})", g.name),
+                            format!("{v} outside 0..={hi}"),
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(st) = self.soc_target {
+            if !((0.0..=100.0).contains(&st.soc_pct) && st.per_kwh.is_finite() && st.per_kwh >= 0.0)
+            {
+                return Err(invalid(
+                    "soc_target",
+                    format!(
+                        "soc_pct {} must be in 0..=100 and per_kwh {} >= 0",
+                        st.soc_pct, st.per_kwh
+                    ),
+                ));
+            }
+        }
         let w = &self.weights;
         for (name, v) in [
             ("weights.curtail_per_kwh", w.curtail_per_kwh),
@@ -1025,6 +1099,8 @@ struct Built {
     meta: Vec<(usize, Meta)>,
     /// Slack variables, in a fixed order (empty without slack).
     slack_vars: Vec<usize>,
+    /// Row of each interval's SOC-dynamics equation (its dual is the value of energy).
+    dyn_rows: Vec<usize>,
 }
 
 struct Scale {
@@ -1098,6 +1174,8 @@ fn build(
     } else {
         (0, 0, 0, 0, 0, 0, 0)
     };
+    // Shortfall below the soft SOC target, pu-h.
+    let s_target = pr.soc_target.map(|_| alloc(1));
 
     let p = |t: usize, k: usize| p0 + 3 * t + k;
     let qv = |t: usize, k: usize| q0 + 3 * t + k;
@@ -1168,6 +1246,10 @@ fn build(
         q[s_term_lo] += m;
         q[s_term_hi] += m;
     }
+    if let (Some(j), Some(st)) = (s_target, pr.soc_target) {
+        // per_kwh x (shortfall pu-h x p_base) / p_base.
+        q[j] += st.per_kwh;
+    }
 
     let mut eq = Rows::default();
     let mut ineq = Rows::default();
@@ -1176,6 +1258,7 @@ fn build(
     let mut ineq_meta: Vec<(usize, Meta)> = Vec::new();
     let mut soc_meta: Vec<(usize, Meta)> = Vec::new();
     let mut entries: Vec<(usize, f64)> = Vec::with_capacity(pr.groups.len() + 4);
+    let mut dyn_rows: Vec<usize> = Vec::with_capacity(t_n);
 
     let e_init = b.e_kwh * b.soc_initial_pct / 100.0 / pb;
     let e_min = b.e_kwh * b.soc_min_pct / 100.0 / pb;
@@ -1236,7 +1319,7 @@ fn build(
             dyn_entries.push((e_at(t), -1.0));
             0.0
         };
-        eq.push(&dyn_entries, rhs);
+        dyn_rows.push(eq.push(&dyn_entries, rhs));
 
         // Bounds.
         ineq.push(&[(c0 + t, 1.0)], pv);
@@ -1418,6 +1501,14 @@ fn build(
             ));
         }
     }
+    // Soft SOC target: e[T] + shortfall >= target, shortfall >= 0.
+    if let (Some(j), Some(st)) = (s_target, pr.soc_target) {
+        ineq.push(
+            &[(e_at(t_n), -1.0), (j, -1.0)],
+            -b.e_kwh * st.soc_pct / 100.0 / pb,
+        );
+        ineq.push(&[(j, -1.0)], 0.0);
+    }
     // Slack signs (and caps).
     let mut slack_vars: Vec<usize> = Vec::new();
     if slack {
@@ -1505,6 +1596,7 @@ fn build(
         dis0,
         meta,
         slack_vars,
+        dyn_rows,
     }
 }
 
@@ -1754,6 +1846,17 @@ fn shed_values(pr: &DispatchProblem, st: &Stage) -> Vec<Vec<f64>> {
 }
 
 impl DispatchProblem {
+    /// The fixings the solve starts from: [`DispatchProblem::shed_fixed`], else free.
+    fn initial_fixed(&self) -> Vec<Vec<Option<f64>>> {
+        let t_n = self.intervals();
+        (0..self.groups.len())
+            .map(|g| match self.shed_fixed.get(g) {
+                Some(row) if !row.is_empty() => row.clone(),
+                _ => vec![None; t_n],
+            })
+            .collect()
+    }
+
     /// Solve with default options.
     pub fn solve(&self) -> Result<Plan, ProblemError> {
         self.solve_with(&SolveOptions::default())
@@ -1781,7 +1884,7 @@ impl DispatchProblem {
             solves: 0,
             size: (0, 0),
         };
-        let mut fixed: Vec<Vec<Option<f64>>> = vec![vec![None; t_n]; self.groups.len()];
+        let mut fixed = self.initial_fixed();
         let mut stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
             .expect("slack allowed");
         let mut rounding = None;
@@ -1949,6 +2052,7 @@ impl DispatchProblem {
             violations: Vec::new(),
             binding: Vec::new(),
             max_simultaneous_kw: max_sim,
+            soc_value_per_kwh: soc_values(st),
         };
         plan.totals = totals_of(self, &plan);
         let report = check_plan(self, &plan, 1e-6);
@@ -1965,6 +2069,177 @@ impl DispatchProblem {
         plan
     }
 }
+
+/// The sparsity pattern and cones of a built problem: a solver can take new data in
+/// place exactly when these are unchanged.
+#[derive(PartialEq)]
+struct Shape {
+    n: usize,
+    a: (usize, Vec<usize>, Vec<usize>),
+    p: (Vec<usize>, Vec<usize>),
+    cones: Vec<SupportedConeT<f64>>,
+}
+
+impl Shape {
+    fn of(b: &Built) -> Self {
+        Self {
+            n: b.n,
+            a: (b.a.m, b.a.colptr.clone(), b.a.rowval.clone()),
+            p: (b.p.colptr.clone(), b.p.rowval.clone()),
+            cones: b.cones.clone(),
+        }
+    }
+}
+
+/// Re-solves a sequence of problems of one shape (the receding horizon of
+/// [`crate::real_time`]) with one clarabel solver whose data are overwritten in place
+/// (`update_P`, `update_q`, `update_A`, `update_b`) while the sparsity pattern and the
+/// cones stay the same; a problem of another shape builds a new solver.
+///
+/// Only the relaxed hard problem goes through the kept solver. When it is not `Solved`
+/// (infeasible: the slack re-solve is needed; reduced accuracy) or when a discrete
+/// block group came out off its levels (rounding re-solves with other fixings), the
+/// problem is handed to [`DispatchProblem::solve_with`] whole, so the plan is always
+/// the one `solve_with` would give up to solver tolerance.
+///
+/// clarabel's equilibration is off in this solver, so that a solve with updated data
+/// is the same computation as a fresh solve of the same data (the receding horizon is
+/// reproducible interval by interval, which `gfems run --resume` relies on); the
+/// problem is already scaled to per unit of the phase rating.
+pub struct Resolver {
+    opts: SolveOptions,
+    kept: Option<(DefaultSolver<f64>, Shape)>,
+    /// Solves whose data were updated in the kept solver.
+    pub updated: usize,
+    /// Solves that built a new kept solver (the first, or a new shape).
+    pub rebuilt: usize,
+    /// Solves handed to [`DispatchProblem::solve_with`].
+    pub full: usize,
+}
+
+impl std::fmt::Debug for Resolver {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Resolver")
+            .field("updated", &self.updated)
+            .field("rebuilt", &self.rebuilt)
+            .field("full", &self.full)
+            .finish()
+    }
+}
+
+impl Resolver {
+    /// A resolver with these options (the tolerances and limits of every solve).
+    pub fn new(opts: SolveOptions) -> Self {
+        Self {
+            opts,
+            kept: None,
+            updated: 0,
+            rebuilt: 0,
+            full: 0,
+        }
+    }
+
+    /// Solves `pr` (see the type's doc for which path it takes).
+    pub fn solve(&mut self, pr: &DispatchProblem) -> Result<Plan, ProblemError> {
+        pr.validate()?;
+        let wall = Instant::now();
+        let fixed = pr.initial_fixed();
+        let built = build(pr, &fixed, false, None);
+        let shape = Shape::of(&built);
+        let stage_name = "relaxed (kept solver)";
+        let setup = |e: String| ProblemError::Setup {
+            stage: stage_name.into(),
+            message: e,
+        };
+        let reuse = matches!(&self.kept, Some((_, s)) if *s == shape);
+        if reuse {
+            let (solver, _) = self.kept.as_mut().expect("kept");
+            solver
+                .update_P(&built.p.nzval)
+                .and_then(|_| solver.update_q(&built.q))
+                .and_then(|_| solver.update_A(&built.a.nzval))
+                .and_then(|_| solver.update_b(&built.b))
+                .map_err(|e| setup(e.to_string()))?;
+            self.updated += 1;
+        } else {
+            let settings = DefaultSettings::<f64> {
+                verbose: self.opts.verbose,
+                max_iter: self.opts.max_iter,
+                time_limit: self.opts.time_limit_s,
+                tol_feas: self.opts.tol,
+                tol_gap_abs: self.opts.tol,
+                tol_gap_rel: self.opts.tol,
+                iterative_refinement_enable: self.opts.iterative_refinement,
+                presolve_enable: false,
+                input_sparse_dropzeros: false,
+                equilibrate_enable: false,
+                ..DefaultSettings::default()
+            };
+            let solver = DefaultSolver::new(
+                &built.p,
+                &built.q,
+                &built.a,
+                &built.b,
+                &built.cones,
+                settings,
+            )
+            .map_err(|e| setup(e.to_string()))?;
+            self.kept = Some((solver, shape));
+            self.rebuilt += 1;
+        }
+        let (solver, _) = self.kept.as_mut().expect("kept");
+        let t0 = Instant::now();
+        solver.solve();
+        let sol = &solver.solution;
+        if sol.status != SolverStatus::Solved {
+            self.full += 1;
+            return pr.solve_with(&self.opts);
+        }
+        let stats = Stats {
+            statuses: vec![(stage_name.to_string(), format!("{:?}", sol.status))],
+            iterations: sol.iterations,
+            solve_time_s: t0.elapsed().as_secs_f64(),
+            solves: 1,
+            size: (built.n, built.b.len()),
+        };
+        let stage = Stage {
+            built,
+            x: sol.x.clone(),
+            z: sol.z.clone(),
+            almost: false,
+            slack: false,
+        };
+        if self.opts.round_blocks {
+            let shed = shed_values(pr, &stage);
+            let off_level = pr.groups.iter().enumerate().any(|(g, grp)| {
+                !grp.critical
+                    && matches!(grp.shed, ShedMode::Blocks { .. })
+                    && shed[g]
+                        .iter()
+                        .any(|&x| (nearest_level(&grp.shed.levels(), x) - x).abs() >= 1e-7)
+            });
+            if off_level {
+                self.full += 1;
+                return pr.solve_with(&self.opts);
+            }
+        }
+        Ok(pr.plan_from(&stage, &stats, wall, None))
+    }
+}
+
+/// Value of energy at the start of each interval: an extra kWh stored at boundary t
+/// raises the right-hand side of interval t's dynamics row `e[t+1] - e[t] - ... = 0` (or
+/// `e_init` for t = 0), so the objective falls by the row's multiplier.
+fn soc_values(st: &Stage) -> Vec<f64> {
+    st.built
+        .dyn_rows
+        .iter()
+        .map(|&r| SOC_VALUE_SIGN * st.z[r])
+        .collect()
+}
+
+/// Sign of clarabel's equality multipliers against the objective's sensitivity.
+const SOC_VALUE_SIGN: f64 = 1.0;
 
 fn nearest_level(levels: &[f64], x: f64) -> f64 {
     let mut best = levels[0];
@@ -2040,6 +2315,9 @@ pub fn objective_of(pr: &DispatchProblem, plan: &Plan) -> ObjectiveTerms {
                 };
             }
         }
+    }
+    if let (Some(st), Some(e_end)) = (pr.soc_target, plan.soc_kwh.last()) {
+        o.soc_target = st.per_kwh * (pr.bess.e_kwh * st.soc_pct / 100.0 - e_end).max(0.0);
     }
     let m = pr.slack_penalty();
     let pb = pr.bess.phase_rating_kva();
