@@ -12,10 +12,19 @@
 //!   [`ShuntCapacitance`] per bus (the same circuit with fewer components) unless
 //!   [`NetworkOptions::per_line_shunts`];
 //! - `Transformer`: [`Transformer`] (taps as they stand: regulators at fixed taps);
-//! - `Load`: an [`ImpedanceLoad`] at rated voltage, whatever its model (constant-power
-//!   and constant-current loads are approximated by their rated-voltage impedance; a
-//!   caller who needs them exact replaces them by controlled current sources);
-//! - `Capacitor`: a [`ShuntCapacitor`].
+//! - `Load`: constant-impedance loads (model 2) an [`ImpedanceLoad`] at rated voltage;
+//!   constant-power and constant-current loads (models 1 and 5) controlled current
+//!   sources that follow the phasor model's load law with a time constant, all in one
+//!   [`PowerLoads`] bank ([`LoadRepresentation::Controlled`], the default), or their
+//!   rated-voltage impedance ([`LoadRepresentation::Impedance`]);
+//! - `Capacitor`: a [`ShuntCapacitor`];
+//! - `SequenceShunt`: a [`SequenceShunt`] (conductance, inverse-inductance and
+//!   capacitance matrices from its sequence admittances);
+//! - `CurrentInverter`: a [`GridFollowingInverter`] (PLL-synchronised balanced current
+//!   source).
+//!
+//! Elements named in [`NetworkOptions::exclude`] (`Class.name`) are left out, e.g. the
+//! phasor model's ideal BESS source that [`super::bess`] replaces by the inverter.
 //!
 //! ```
 //! use plant::emt::{build::NetworkOptions, Circuit};
@@ -29,16 +38,37 @@ use super::elements::{
     IdealVoltageSource, ImpedanceLoad, PiLine, ShuntCapacitance, ShuntCapacitor, TheveninSource,
     Waveform,
 };
+use super::grid_following::{GridFollowingInverter, GridFollowingParams};
+use super::loads::{PowerLoadParams, PowerLoads};
+use super::shunt::SequenceShunt;
 use super::transformer::{Transformer, TransformerOptions};
 use super::{Circuit, ComponentId, EmtError, GROUND};
 use crate::linalg::RMat;
-use crate::network::{Connection, Network};
+use crate::network::{Connection, LoadModel, Network};
 use crate::phasor::yprim;
 use std::collections::HashMap;
+
+/// How voltage-dependent (constant-power, constant-current) loads are represented.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LoadRepresentation {
+    /// Controlled current sources following the load law ([`PowerLoads`]).
+    #[default]
+    Controlled,
+    /// Their impedance at rated voltage (exact only at rated voltage).
+    Impedance,
+}
 
 /// Options for [`Circuit::add_network`].
 #[derive(Debug, Clone, Default)]
 pub struct NetworkOptions {
+    /// Elements to leave out, `Class.name` (case-insensitive), e.g. `Vsource.bess`.
+    pub exclude: Vec<String>,
+    /// Representation of constant-power and constant-current loads.
+    pub loads: LoadRepresentation,
+    /// Dynamics of the controlled loads.
+    pub power_loads: PowerLoadParams,
+    /// Parameters of the grid-following inverters.
+    pub grid_following: GridFollowingParams,
     /// Leave the network's voltage sources out (the caller adds its own).
     pub skip_vsources: bool,
     /// Load multiplier; `None`: the network's `load_mult`.
@@ -64,6 +94,13 @@ pub struct NetworkMap {
     pub loads: Vec<(usize, ComponentId)>,
     /// Capacitors.
     pub capacitors: Vec<(usize, ComponentId)>,
+    /// Sequence shunts.
+    pub shunts: Vec<(usize, ComponentId)>,
+    /// Grid-following inverters.
+    pub inverters: Vec<(usize, ComponentId)>,
+    /// The bank of controlled loads (if any load is controlled); `loads` lists the
+    /// controlled loads with this id too.
+    pub power_loads: Option<ComponentId>,
     /// The per-bus sums of the lines' half shunt capacitances (unless
     /// [`NetworkOptions::per_line_shunts`]).
     pub line_shunts: Vec<ComponentId>,
@@ -90,11 +127,25 @@ impl Circuit {
         let f = net.options.base_frequency_hz;
         let mult = opts.load_mult.unwrap_or(net.options.load_mult);
         let mut map = NetworkMap::default();
+        let excluded: Vec<String> = opts
+            .exclude
+            .iter()
+            .map(|e| e.to_ascii_lowercase())
+            .collect();
+        let keep = |class: &str, name: &str| {
+            let full = format!("{class}.{name}").to_ascii_lowercase();
+            !excluded.contains(&full)
+        };
         let nodes_of = |c: &mut Circuit, bus: &str, ks: &[u32]| -> Vec<usize> {
             ks.iter().map(|&k| c.node(bus, k)).collect()
         };
         if !opts.skip_vsources {
-            for (i, vs) in net.vsources.iter().enumerate().filter(|(_, v)| v.enabled) {
+            for (i, vs) in net
+                .vsources
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| v.enabled && keep("vsource", &v.name))
+            {
                 let b1 = nodes_of(self, &vs.bus1.bus, &vs.bus1.nodes);
                 let b2 = nodes_of(self, &vs.bus2.bus, &vs.bus2.nodes);
                 let name = format!("Vsource.{}", vs.name);
@@ -126,7 +177,7 @@ impl Circuit {
             .transformers
             .iter()
             .enumerate()
-            .filter(|(_, t)| t.enabled)
+            .filter(|(_, t)| t.enabled && keep("transformer", &t.name))
         {
             let wn: Vec<Vec<usize>> = t
                 .windings
@@ -141,7 +192,12 @@ impl Circuit {
             map.transformers.push((i, self.add(tr)));
         }
         let mut shunts: HashMap<String, ShuntEntries> = HashMap::new();
-        for (i, ln) in net.lines.iter().enumerate().filter(|(_, l)| l.enabled) {
+        for (i, ln) in net
+            .lines
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.enabled && keep("line", &l.name))
+        {
             if !ln.closed[0] && !ln.closed[1] {
                 continue;
             }
@@ -202,7 +258,14 @@ impl Circuit {
             let sc = ShuntCapacitance::new(&format!("LineShunts.{bus}"), &nodes, &g, &c)?;
             map.line_shunts.push(self.add(sc));
         }
-        for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
+        let mut bank = PowerLoads::new("PowerLoads", f, opts.power_loads)?;
+        let mut in_bank = Vec::new();
+        for (i, ld) in net
+            .loads
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.enabled && keep("load", &l.name))
+        {
             let want = match (ld.conn, ld.phases) {
                 (Connection::Wye, p) => p + 1,
                 (Connection::Delta, 1) => 2,
@@ -210,14 +273,52 @@ impl Circuit {
             };
             let ks = pad(&ld.bus1.nodes, want);
             let nodes = nodes_of(self, &ld.bus1.bus, &ks);
-            let l = ImpedanceLoad::from_load(ld, &nodes, mult, f)?;
-            map.loads.push((i, self.add(l)));
+            let controlled =
+                opts.loads == LoadRepresentation::Controlled && ld.model != LoadModel::ConstantZ;
+            if controlled {
+                bank.add_load(i, ld, &nodes, mult)?;
+                in_bank.push(i);
+            } else {
+                let l = ImpedanceLoad::from_load(ld, &nodes, mult, f)?;
+                map.loads.push((i, self.add(l)));
+            }
         }
-        for (i, cp) in net.capacitors.iter().enumerate().filter(|(_, c)| c.enabled) {
+        if !bank.is_empty() {
+            let id = self.add(bank);
+            map.power_loads = Some(id);
+            map.loads.extend(in_bank.into_iter().map(|i| (i, id)));
+            map.loads.sort_by_key(|e| e.0);
+        }
+        for (i, cp) in net
+            .capacitors
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.enabled && keep("capacitor", &c.name))
+        {
             let b1 = nodes_of(self, &cp.bus1.bus, &cp.bus1.nodes);
             let b2 = nodes_of(self, &cp.bus2.bus, &cp.bus2.nodes);
             let c = ShuntCapacitor::from_capacitor(cp, &b1, &b2, f)?;
             map.capacitors.push((i, self.add(c)));
+        }
+        for (i, sh) in net
+            .shunts
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.enabled && keep("sequenceshunt", &s.name))
+        {
+            let nodes = nodes_of(self, &sh.bus1.bus, &sh.bus1.nodes);
+            let c = SequenceShunt::from_shunt(sh, &nodes, f)?;
+            map.shunts.push((i, self.add(c)));
+        }
+        for (i, inv) in net
+            .inverters
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.enabled && keep("currentinverter", &v.name))
+        {
+            let nodes = nodes_of(self, &inv.bus1.bus, &inv.bus1.nodes);
+            let c = GridFollowingInverter::from_inverter(inv, &nodes, f, opts.grid_following)?;
+            map.inverters.push((i, self.add(c)));
         }
         Ok(map)
     }

@@ -100,6 +100,50 @@ impl Biquad {
         self.s1 = self.b[1] * xk(-1.0) - self.a[0] * yk(-1.0) + s2m1;
         self.s2 = self.b[2] * xk(-1.0) - self.a[1] * yk(-1.0);
     }
+
+    /// Sets the state to the steady state of a sum of sinusoids
+    /// `x(k) = sum_i Re(X_i e^{j 2 pi f_i k T})` (`f_i = 0` for a constant `Re X_i`), with
+    /// the sample `k = 0` the next one. The section is linear, so the state is the sum of
+    /// the states of the parts.
+    pub fn set_steady_state(&mut self, parts: &[(Complex64, f64)], ts: f64) {
+        let (mut s1, mut s2) = (0.0, 0.0);
+        for &(x, f) in parts {
+            self.set_sinusoidal_state(x, f, ts);
+            s1 += self.s1;
+            s2 += self.s2;
+        }
+        self.s1 = s1;
+        self.s2 = s2;
+    }
+}
+
+/// Steady-state parts `(X, f_hz)` of a real signal `sum Re(X e^{j 2 pi f t})`.
+pub type SignalParts = [(Complex64, f64); 2];
+
+/// Steady-state input parts, for [`Biquad::set_steady_state`], of the real and the
+/// imaginary part of the complex signal `z(t) = a + b e^{j s w2 t}` (`s = +1` or `-1`,
+/// `w2` rad/s) sampled from `t_next` on: `(parts of Re z, parts of Im z)`.
+///
+/// `Re(b e^{j s w2 t}) = Re(P e^{j w2 t})` with `P = b` (`s = +1`) or `conj b`
+/// (`s = -1`); `Im(b e^{j s w2 t}) = Re(P' e^{j w2 t})` with `P' = -j b` or `j conj b`.
+pub fn complex_signal_parts(
+    a: Complex64,
+    b: Complex64,
+    s: f64,
+    w2: f64,
+    t_next: f64,
+) -> (SignalParts, SignalParts) {
+    let rot = Complex64::from_polar(1.0, w2 * t_next);
+    let (pr, pi) = if s > 0.0 {
+        (b, -J * b)
+    } else {
+        (b.conj(), J * b.conj())
+    };
+    let f2 = w2 / (2.0 * PI);
+    (
+        [(Complex64::new(a.re, 0.0), 0.0), (pr * rot, f2)],
+        [(Complex64::new(a.im, 0.0), 0.0), (pi * rot, f2)],
+    )
 }
 
 /// Proportional-resonant controller `kp + kr s / (s^2 + w0^2)` (ideal resonant term),
@@ -290,6 +334,12 @@ impl Notch {
     pub fn set_dc_state(&mut self, x: f64) {
         self.bq
             .set_sinusoidal_state(Complex64::new(x, 0.0), 0.0, self.ts);
+    }
+
+    /// Sets the state for an input that is a sum of sinusoids (see
+    /// [`Biquad::set_steady_state`]).
+    pub fn set_steady_state(&mut self, parts: &[(Complex64, f64)]) {
+        self.bq.set_steady_state(parts, self.ts);
     }
 
     /// The section.

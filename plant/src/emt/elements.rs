@@ -1148,7 +1148,7 @@ impl Component for Breaker {
 }
 
 /// Branches of a load or capacitor: (hi, lo) node pairs.
-fn branch_pairs(
+pub(crate) fn branch_pairs(
     name: &str,
     conn: Connection,
     phases: usize,

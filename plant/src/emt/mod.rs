@@ -52,8 +52,16 @@
 //!   voltage sources, current sources, breakers, impedance loads, capacitor banks;
 //! - [`transformer`]: multi-winding transformers from the network data;
 //! - [`inverter`]: the averaged three-leg inverter with its DC link;
+//! - [`shunt`]: three-phase sequence-admittance shunts (magnetising branches, zigzag
+//!   grounding transformers);
+//! - [`loads`]: constant-power and constant-current loads as controlled current sources;
+//! - [`grid_following`]: the PLL-synchronised current-source inverter (PV);
 //! - [`build`]: a circuit from a [`crate::network::Network`], node for node;
-//! - [`control`]: the discrete controllers (PR, PI, notch, PLL, droop, secondary).
+//! - [`control`]: the discrete controllers (PR, PI, notch, PLL, droop, secondary);
+//! - [`bess`]: the grid-forming BESS (averaged inverter, LC filter, droop, secondary and
+//!   the alpha-beta PR or dual dq PI inner loops) and the EMT plant built from the same
+//!   network as the phasor model;
+//! - [`meter`]: sliding-cycle phasors and sequence quantities of simulated waveforms.
 //!
 //! # Cost per step
 //!
@@ -78,11 +86,16 @@
 //! assert!((i - exact).abs() < 1e-3 * 10.0);
 //! ```
 
+pub mod bess;
 pub mod build;
 pub mod control;
 pub mod elements;
+pub mod grid_following;
 pub mod inverter;
+pub mod loads;
+pub mod meter;
 pub mod port;
+pub mod shunt;
 pub mod transformer;
 
 pub use port::Rule;

@@ -659,6 +659,146 @@ impl GPort {
     }
 }
 
+/// A multiport inverse inductance `i_B = Gamma int v_B dt` (`Gamma` nb x nb, 1/H), which
+/// unlike an [`RlPort`] needs no invertible inductance: a singular `Gamma` (a path for
+/// only some sequences, e.g. a zigzag grounding transformer's zero sequence) is fine.
+///
+/// Theta rule: `i' = i + h Gamma (theta v_B' + (1 - theta) v_B)`, i.e. `i' = G v_B' + I_h`
+/// with `G = theta h Gamma` and `I_h = i + ((1 - theta)/theta) G v_B`.
+#[derive(Debug, Clone)]
+pub struct GammaPort {
+    nb: usize,
+    nodes: Vec<usize>,
+    k: Vec<f64>,
+    ks: Vec<(usize, usize, f64)>,
+    gamma: Vec<f64>,
+    g: Vec<f64>,
+    gn: Vec<f64>,
+    ratio: f64,
+    i: Vec<f64>,
+    vb: Vec<f64>,
+    hist: Vec<f64>,
+}
+
+impl GammaPort {
+    /// An inverse-inductance port over `nodes` with incidence `k` and `Gamma` (nb x nb,
+    /// 1/H); `None` when the sizes disagree, an entry is not finite or `nb > MAX_BRANCHES`.
+    pub fn new(nodes: Vec<usize>, k: Vec<f64>, gamma: Vec<f64>) -> Option<Self> {
+        let m = nodes.len();
+        if m == 0 || (k.len() / m) * m != k.len() {
+            return None;
+        }
+        let nb = k.len() / m;
+        if nb == 0
+            || nb > MAX_BRANCHES
+            || gamma.len() != nb * nb
+            || gamma.iter().any(|v| !v.is_finite())
+        {
+            return None;
+        }
+        let ks = sparse_k(&k, nb, &nodes);
+        Some(Self {
+            nb,
+            ks,
+            nodes,
+            k,
+            gamma,
+            g: vec![0.0; nb * nb],
+            gn: vec![0.0; m * m],
+            ratio: 1.0,
+            i: vec![0.0; nb],
+            vb: vec![0.0; nb],
+            hist: vec![0.0; nb],
+        })
+    }
+
+    /// Companion coefficients for step `h` and `rule`.
+    pub fn set_step(&mut self, h: f64, rule: Rule) {
+        let th = rule.theta();
+        for p in 0..self.nb * self.nb {
+            self.g[p] = th * h * self.gamma[p];
+        }
+        self.ratio = (1.0 - th) / th;
+        self.gn = congruence(&self.k, &self.g, self.nb, self.nodes.len());
+        self.refresh();
+    }
+
+    fn refresh(&mut self) {
+        let nb = self.nb;
+        let mut gv = [0.0; MAX_BRANCHES];
+        sq_matvec(&self.g, nb, &self.vb, &mut gv[..nb]);
+        for p in 0..nb {
+            self.hist[p] = self.i[p] + self.ratio * gv[p];
+        }
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        stamp_block(g, &self.nodes, &self.gn);
+    }
+
+    /// History current stamp: `rhs -= K^T I_h`.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for &(p, n, k) in &self.ks {
+            rhs[n] -= k * self.hist[p];
+        }
+    }
+
+    /// New state from the solution `v`.
+    #[inline]
+    pub fn update(&mut self, v: &[f64]) {
+        let nb = self.nb;
+        let mut kv = [0.0; MAX_BRANCHES];
+        for &(p, n, k) in &self.ks {
+            kv[p] += k * v[n];
+        }
+        let mut gv = [0.0; MAX_BRANCHES];
+        sq_matvec(&self.g, nb, &kv[..nb], &mut gv[..nb]);
+        for p in 0..nb {
+            let i = gv[p] + self.hist[p];
+            self.i[p] = i;
+            self.vb[p] = kv[p];
+            self.hist[p] = i + self.ratio * gv[p];
+        }
+    }
+
+    /// Sinusoidal steady state of node phasors `v` at `w` (rad/s), time `t`:
+    /// `I = Gamma V / (j w)`.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
+        let nb = self.nb;
+        let vb = branch_phasors(&self.k, nb, &self.nodes, v, None);
+        for p in 0..nb {
+            let ip: Complex64 = (0..nb)
+                .map(|q| vb[q] * self.gamma[p * nb + q])
+                .sum::<Complex64>()
+                / Complex64::new(0.0, w);
+            self.vb[p] = instantaneous(vb[p], w, t);
+            self.i[p] = instantaneous(ip, w, t);
+        }
+        self.refresh();
+    }
+
+    /// Appends (node, current drawn out of the node).
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        let m = self.nodes.len();
+        for j in 0..m {
+            let c: f64 = (0..self.nb).map(|p| self.k[p * m + j] * self.i[p]).sum();
+            out.push((self.nodes[j], c));
+        }
+    }
+
+    /// Branch currents, A.
+    pub fn currents(&self) -> &[f64] {
+        &self.i
+    }
+
+    /// Branch voltages at the last solution, V.
+    pub fn branch_voltages(&self) -> &[f64] {
+        &self.vb
+    }
+}
+
 /// Any of the three port kinds.
 #[derive(Debug, Clone)]
 pub enum AnyPort {

@@ -1,0 +1,365 @@
+//! The EMT counterpart of [`network::CurrentInverter`]: a grid-following inverter (the PV
+//! plant) as a three-phase current source synchronised by a PLL.
+//!
+//! # Equations
+//!
+//! Sampled every `T_s` ([`GridFollowingParams::sample_s`], default 100 us). The terminal
+//! voltages are measured as their trapezoidal mean over the sample interval (an
+//! anti-aliasing filter, see [`super::loads`]; for a sinusoid at `w0` the mean is the
+//! value at the interval's midpoint times `F`, which is undone), so with `v_ab` that mean
+//! in the amplitude-invariant alpha-beta frame ([`crate::sequence::clarke`]) and
+//! `v_dq = park(v_ab, theta_k - w_k-1 T_s/2) / F`:
+//!
+//! ```text
+//!     v^_dq   = N(z) v_dq                       (120 Hz notches: the negative sequence
+//!                                                appears at 2 w in the dq+ frame)
+//!     w_k     = w0 + PI(v^_q / |v^_dq|),   theta_k+1 = theta_k + T_s w_k      (SRF-PLL)
+//!     v~_dq   = LP(v^_dq)                       (first order at f_v, the power loop)
+//!     i*_dq   = 2 conj(S) / (3 conj(v~_dq))     (S = P + jQ delivered)
+//!     i_dq(k+1) = i_dq(k) + (1 - e^{-T_s/tau}) (i*_dq - i_dq(k))   (current loop)
+//!     i_ab(t) = i_dq(t) e^{j (theta_k + w_k (t - t_k))},  i_abc = clarke^-1(i_ab, 0)
+//!     i_dq(t) = i_dq(k) + (i_dq(k+1) - i_dq(k)) (t - t_k)/T_s,   t in (t_k, t_k+1]
+//! ```
+//!
+//! (the dq current is ramped over each interval, a first-order hold with one sample of
+//! delay, and the angle is continuous, so the injected currents have no jumps: a current
+//! source with jumps into a node reached only through inductances would leave the
+//! trapezoidal rule's undamped two-step oscillation).
+//!
+//! The current reference follows the voltage only through the low-pass at
+//! [`GridFollowingParams::voltage_filter_hz`] (default 10 Hz): computed from the notched
+//! voltage directly, the constant-power reference would act as a fast negative
+//! conductance and (with the 2 ms current loop) leave a poorly damped oscillation with the
+//! network. The PLL PI is designed for natural frequency `f_n` and damping `zeta`
+//! (`kp = 2 zeta w_n`, `ki = w_n^2` on the normalised `v_q`). The currents are injected
+//! into the three phase nodes (a three-wire inverter: they sum to zero). In the
+//! sinusoidal steady state `v^_dq = sqrt(2) V1 e^{-j theta}`, the positive-sequence
+//! voltage, so the injected currents are the balanced positive-sequence set
+//! `I1 = conj(S / (3 V1))` of the phasor model whatever the voltage unbalance.
+//!
+//! ```
+//! use plant::emt::grid_following::GridFollowingParams;
+//! assert_eq!(GridFollowingParams::default().pll_fn_hz, 20.0);
+//! ```
+
+use super::control::{complex_signal_parts, LowPass, Notch, Pi};
+use super::loads::trapezoidal_mean_gain;
+use super::port::{instantaneous, Rule};
+use super::{Component, EmtError};
+use crate::impl_any;
+use crate::network;
+use crate::sequence::{clarke, fortescue, inverse_clarke, park};
+use crate::sparse::Triplets;
+use num_complex::Complex64;
+use std::f64::consts::{PI, SQRT_2};
+
+/// Parameters of [`GridFollowingInverter`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridFollowingParams {
+    /// PLL natural frequency, Hz.
+    pub pll_fn_hz: f64,
+    /// PLL damping ratio.
+    pub pll_zeta: f64,
+    /// Quality factor of the 120 Hz notches on the PLL's dq voltages.
+    pub notch_q: f64,
+    /// Current-loop time constant, s.
+    pub tau_s: f64,
+    /// Cut-off of the voltage filter of the current reference, Hz.
+    pub voltage_filter_hz: f64,
+    /// Control sample time, s (a multiple of the EMT step).
+    pub sample_s: f64,
+}
+
+impl Default for GridFollowingParams {
+    fn default() -> Self {
+        Self {
+            pll_fn_hz: 20.0,
+            pll_zeta: std::f64::consts::FRAC_1_SQRT_2,
+            notch_q: 1.0,
+            tau_s: 2e-3,
+            voltage_filter_hz: 10.0,
+            sample_s: 100e-6,
+        }
+    }
+}
+
+/// A PLL-synchronised balanced current source (see the module docs).
+#[derive(Debug, Clone)]
+pub struct GridFollowingInverter {
+    name: String,
+    nodes: [usize; 3],
+    s_va: Complex64,
+    params: GridFollowingParams,
+    w0: f64,
+    alpha: f64,
+    pi: Pi,
+    nd: Notch,
+    nq: Notch,
+    lp_d: LowPass,
+    lp_q: LowPass,
+    /// PLL angle for the next sample, rad.
+    theta_next: f64,
+    /// Angle, frequency and time of the last sample.
+    theta_k: f64,
+    omega_k: f64,
+    t_k: f64,
+    next_sample: f64,
+    /// Time of the last solution, s.
+    t_now: f64,
+    h: f64,
+    /// Present current, dq frame, peak A, and the value at the start of the interval.
+    idq: Complex64,
+    idq_prev: Complex64,
+    /// Last estimate of the dq voltage, peak V.
+    vdq: Complex64,
+    /// Phase voltages at the last sample and the sum over the steps inside the interval.
+    v_last: [f64; 3],
+    acc: [f64; 3],
+    n_per: f64,
+    mean_gain: f64,
+}
+
+impl GridFollowingInverter {
+    /// An inverter at phase nodes `nodes` delivering `s_va` (W + j var) at base frequency
+    /// `frequency_hz`.
+    pub fn new(
+        name: &str,
+        nodes: [usize; 3],
+        s_va: Complex64,
+        frequency_hz: f64,
+        params: GridFollowingParams,
+    ) -> Result<Self, EmtError> {
+        let p = &params;
+        if !(p.pll_fn_hz > 0.0 && p.pll_zeta > 0.0 && p.notch_q > 0.0) {
+            return Err(EmtError::bad(
+                name,
+                "PLL frequency, damping and notch Q must be positive",
+            ));
+        }
+        if !(p.tau_s > 0.0
+            && p.voltage_filter_hz > 0.0
+            && p.sample_s > 0.0
+            && 0.5 / p.sample_s > 2.0 * frequency_hz)
+        {
+            return Err(EmtError::bad(
+                name,
+                "need tau > 0, a voltage filter and a sample rate above four times the base frequency",
+            ));
+        }
+        if !(s_va.re.is_finite() && s_va.im.is_finite()) {
+            return Err(EmtError::bad(name, "non-finite power set point"));
+        }
+        let w0 = 2.0 * PI * frequency_hz;
+        let wn = 2.0 * PI * p.pll_fn_hz;
+        let f2 = 2.0 * frequency_hz;
+        Ok(Self {
+            name: name.into(),
+            nodes,
+            s_va,
+            params,
+            w0,
+            alpha: 1.0 - (-p.sample_s / p.tau_s).exp(),
+            pi: Pi::with_limits(
+                2.0 * p.pll_zeta * wn,
+                wn * wn,
+                p.sample_s,
+                -0.5 * w0,
+                0.5 * w0,
+            ),
+            nd: Notch::new(f2, p.notch_q, p.sample_s),
+            nq: Notch::new(f2, p.notch_q, p.sample_s),
+            lp_d: LowPass::new(p.voltage_filter_hz, p.sample_s),
+            lp_q: LowPass::new(p.voltage_filter_hz, p.sample_s),
+            theta_next: 0.0,
+            theta_k: 0.0,
+            omega_k: w0,
+            t_k: 0.0,
+            next_sample: p.sample_s,
+            t_now: 0.0,
+            h: 0.0,
+            idq: Complex64::new(0.0, 0.0),
+            idq_prev: Complex64::new(0.0, 0.0),
+            vdq: Complex64::new(0.0, 0.0),
+            v_last: [0.0; 3],
+            acc: [0.0; 3],
+            n_per: 1.0,
+            mean_gain: 1.0,
+        })
+    }
+
+    /// From a [`network::CurrentInverter`] whose three conductors land on `nodes`.
+    pub fn from_inverter(
+        inv: &network::CurrentInverter,
+        nodes: &[usize],
+        frequency_hz: f64,
+        params: GridFollowingParams,
+    ) -> Result<Self, EmtError> {
+        let name = format!("CurrentInverter.{}", inv.name);
+        let nodes: [usize; 3] = nodes
+            .try_into()
+            .map_err(|_| EmtError::bad(&name, "three phase conductors expected"))?;
+        Self::new(
+            &name,
+            nodes,
+            Complex64::new(inv.p_w, inv.q_var),
+            frequency_hz,
+            params,
+        )
+    }
+
+    /// Sets the power delivered (W + j var); the current follows with the current-loop
+    /// time constant.
+    pub fn set_power(&mut self, s_va: Complex64) {
+        self.s_va = s_va;
+    }
+
+    /// Power set point, VA.
+    pub fn power_setpoint(&self) -> Complex64 {
+        self.s_va
+    }
+
+    /// PLL frequency estimate, rad/s.
+    pub fn omega(&self) -> f64 {
+        self.omega_k
+    }
+
+    /// Present current in the PLL frame (peak A, d + j q).
+    pub fn current_dq(&self) -> Complex64 {
+        self.idq
+    }
+
+    /// Present voltage estimate in the PLL frame (peak V, d + j q).
+    pub fn voltage_dq(&self) -> Complex64 {
+        self.vdq
+    }
+
+    #[inline]
+    fn currents_at(&self, t: f64) -> [f64; 3] {
+        let dt = t - self.t_k;
+        let th = self.theta_k + self.omega_k * dt;
+        let f = (dt / self.params.sample_s).clamp(0.0, 1.0);
+        let i = self.idq_prev + (self.idq - self.idq_prev) * f;
+        let (s, c) = th.sin_cos();
+        let a = i.re * c - i.im * s;
+        let b = i.re * s + i.im * c;
+        inverse_clarke([a, b, 0.0])
+    }
+}
+
+impl Component for GridFollowingInverter {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn set_step(&mut self, h: f64, rule: Rule) -> Result<(), EmtError> {
+        self.h = h;
+        if rule == Rule::Trapezoidal {
+            let r = self.params.sample_s / h;
+            if (r - r.round()).abs() > 1e-6 || r.round() < 1.0 {
+                return Err(EmtError::bad(
+                    &self.name,
+                    format!(
+                        "sample time {} s is not a multiple of the step {h} s",
+                        self.params.sample_s
+                    ),
+                ));
+            }
+            self.n_per = r.round();
+            self.mean_gain = trapezoidal_mean_gain(self.w0, h, r.round() as usize);
+        }
+        Ok(())
+    }
+    fn stamp_matrix(&self, _g: &mut Triplets<f64>) {}
+    fn stamp_rhs(&self, t: f64, rhs: &mut [f64]) {
+        let i = self.currents_at(t);
+        for k in 0..3 {
+            rhs[self.nodes[k]] += i[k];
+        }
+    }
+    fn update(&mut self, t: f64, v: &[f64]) {
+        self.t_now = t;
+        let vn = self.nodes.map(|n| v[n]);
+        if t < self.next_sample - 0.25 * self.h {
+            for k in 0..3 {
+                self.acc[k] += vn[k];
+            }
+            return;
+        }
+        self.next_sample += self.params.sample_s;
+        let th = self.theta_next;
+        let g = 1.0 / (self.mean_gain * self.n_per);
+        let mean: [f64; 3] = [0, 1, 2].map(|k| g * (0.5 * (self.v_last[k] + vn[k]) + self.acc[k]));
+        self.v_last = vn;
+        self.acc = [0.0; 3];
+        let ab = clarke(mean);
+        let dq = park(
+            [ab[0], ab[1]],
+            th - 0.5 * self.params.sample_s * self.omega_k,
+        );
+        let vd = self.nd.step(dq[0]);
+        let vq = self.nq.step(dq[1]);
+        self.vdq = Complex64::new(vd, vq);
+        let amp = (vd * vd + vq * vq).sqrt();
+        let e = if amp > 0.0 { vq / amp } else { 0.0 };
+        let omega = self.w0 + self.pi.step(e);
+        let vf = Complex64::new(self.lp_d.step(vd), self.lp_q.step(vq));
+        // The ramp of the last interval ended at idq; the new one starts there, in the
+        // new frame (the angle is continuous, so the current is too).
+        self.idq_prev = self.idq;
+        if vf.norm_sqr() > 0.0 {
+            let target = (self.s_va / (vf * 1.5)).conj();
+            self.idq += (target - self.idq) * self.alpha;
+        }
+        self.theta_k = th;
+        self.omega_k = omega;
+        self.t_k = t;
+        self.theta_next = (th + self.params.sample_s * omega).rem_euclid(2.0 * PI);
+    }
+    fn set_time(&mut self, t: f64) {
+        self.next_sample = t + self.params.sample_s;
+        self.t_now = t;
+    }
+    fn set_state_from_phasor(&mut self, v: &[Complex64], _f: f64, t: f64) -> Result<(), EmtError> {
+        let vp = [v[self.nodes[0]], v[self.nodes[1]], v[self.nodes[2]]];
+        let seq = fortescue(vp);
+        let v1 = seq.positive;
+        if v1.norm() == 0.0 {
+            return Err(EmtError::bad(
+                &self.name,
+                "no positive-sequence voltage at the terminals to synchronise to",
+            ));
+        }
+        let phi = v1.arg();
+        let ts = self.params.sample_s;
+        let t_next = t + ts;
+        // The last sample was at t: angle w0 t + phi, frequency w0.
+        self.theta_k = (self.w0 * t + phi).rem_euclid(2.0 * PI);
+        self.omega_k = self.w0;
+        self.t_k = t;
+        self.theta_next = (self.theta_k + ts * self.w0).rem_euclid(2.0 * PI);
+        self.next_sample = t_next;
+        self.t_now = t;
+        self.pi.set_integrator(0.0);
+        // v_dq+ = sqrt2 [V1 e^{-j phi} + conj(V2) e^{-j phi} e^{-j 2 w t}].
+        let a = SQRT_2 * v1 * Complex64::from_polar(1.0, -phi);
+        let b = SQRT_2 * seq.negative.conj() * Complex64::from_polar(1.0, -phi);
+        // Measured at the interval midpoints, with the frame angle there.
+        let (pd, pq) = complex_signal_parts(a, b, -1.0, 2.0 * self.w0, t_next - 0.5 * ts);
+        self.nd.set_steady_state(&pd);
+        self.nq.set_steady_state(&pq);
+        self.vdq = a;
+        self.lp_d.set(a.re);
+        self.lp_q.set(a.im);
+        self.idq = (self.s_va / (a * 1.5)).conj();
+        self.idq_prev = self.idq;
+        self.v_last = vp.map(|x| instantaneous(x, self.w0, t));
+        self.acc = [0.0; 3];
+        Ok(())
+    }
+    fn nodal_currents(&self, _v: &[f64], out: &mut Vec<(usize, f64)>) {
+        let i = self.currents_at(self.t_now);
+        for k in 0..3 {
+            out.push((self.nodes[k], -i[k]));
+        }
+    }
+    impl_any!();
+}
