@@ -85,6 +85,9 @@ pub enum RawCommand {
         #[arg(long, default_value = "out")]
         out: PathBuf,
     },
+    /// The day end to end: day-ahead plan, closed-loop day with the real-time scheduler
+    /// and the plant, report (intervals.csv, summary.json, fig6.svg, report.html).
+    Run(crate::run::RunArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -132,6 +135,8 @@ pub enum Config {
     Calibrate(CalibrateConfig),
     /// `gfems plan`.
     Plan(PlanConfig),
+    /// `gfems run`.
+    Run(crate::run::RunConfig),
 }
 
 /// Checked `plan` arguments.
@@ -321,6 +326,7 @@ impl Config {
                     out,
                 })
             }
+            RawCommand::Run(a) => Config::Run(a.check()?),
             RawCommand::Calibrate {
                 scenario,
                 puf,

@@ -20,6 +20,7 @@ pub fn run(config: Config) -> Result<()> {
         Config::Limits(c) => limits(&c),
         Config::Calibrate(c) => calibrate(&c),
         Config::Plan(c) => plan(&c),
+        Config::Run(c) => crate::run::run(c),
     }
 }
 

@@ -7,6 +7,7 @@
 
 mod cli;
 mod commands;
+mod run;
 
 use std::process::ExitCode;
 

@@ -8,7 +8,10 @@
 //! - [`problem`]: the dispatch optimisation (clarabel);
 //! - [`day_ahead`]: the day-ahead plan with the plant in the loop;
 //! - [`limits`]: PUF-VUF curves, power-unbalance limit tables and the sequence model;
+//! - [`real_time`]: the receding-horizon re-plan at every dispatch interval;
+//! - [`verify`]: the closed loop over the day with the plant, and its violations;
 //! - [`report`]: plan files (CSV, JSON, SVG);
+//! - [`run_report`]: the closed-loop day's files (CSV, JSON, SVG, HTML);
 //! - [`svg`]: the charts of the reports.
 
 // Index loops over intervals and phases read like the formulation they implement.
@@ -19,8 +22,11 @@ pub mod groups;
 pub mod limits;
 pub mod problem;
 pub mod profile;
+pub mod real_time;
 pub mod report;
+pub mod run_report;
 pub mod scenario;
 pub mod svg;
+pub mod verify;
 
 pub use plant;

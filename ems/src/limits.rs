@@ -81,6 +81,7 @@ pub fn islanded_feeder(s: &Scenario) -> Result<Network, LimitsError> {
         scenario: s.name.clone(),
         source: Box::new(e.into()),
     })?;
+    s.apply_phase_pf(&mut net);
     Ok(net)
 }
 

@@ -104,6 +104,22 @@ pub struct Feeder {
     /// Bus where the BESS transformer's PCC side lands.
     #[serde(default = "default_pcc")]
     pub pcc_bus: String,
+    /// Power factor (lagging) imposed on every load wholly on a phase, e.g. `{ c = 0.8 }`
+    /// (reactive-power unbalance); absent: the feeder's own.
+    #[serde(default)]
+    pub phase_pf: Option<PhasePf>,
+}
+
+/// Per-phase power factors of [`Feeder::phase_pf`] (each in (0, 1]; absent = unchanged).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct PhasePf {
+    /// Phase a.
+    pub a: Option<f64>,
+    /// Phase b.
+    pub b: Option<f64>,
+    /// Phase c.
+    pub c: Option<f64>,
 }
 
 fn default_disable() -> Vec<String> {
@@ -366,6 +382,36 @@ pub struct EmsSection {
     pub pv_profile: Option<PathBuf>,
     /// Plant-coupling passes at most (losses and feeder vars from the power flow).
     pub coupling_passes: usize,
+    /// Closed loop: "actual" load profile (per unit), relative to the scenario; absent:
+    /// the forecast (`load_profile`).
+    pub actual_load_profile: Option<PathBuf>,
+    /// Closed loop: "actual" PV profile (per unit), relative to the scenario; absent:
+    /// the forecast (`pv_profile`).
+    pub actual_pv_profile: Option<PathBuf>,
+    /// Closed loop: plant step, s (1..=`interval_s`, dividing it).
+    pub plant_step_s: f64,
+    /// Closed loop: EMT window at each dispatch step, s (0 = phasor only; at most 10).
+    pub emt_window_s: f64,
+    /// Real time: receding horizon, s (at least one interval).
+    pub horizon_s: f64,
+    /// Real time: price per kWh short of the day-ahead SOC at the horizon's end; absent:
+    /// the day-ahead plan's marginal value of stored energy at that time.
+    pub soc_value_per_kwh: Option<f64>,
+    /// Real time: a discrete shed block reconnected stays on at least this long, s.
+    pub block_min_on_s: f64,
+    /// Real time: a discrete shed block switched off stays off at least this long, s.
+    pub block_min_off_s: f64,
+    /// Real time: weight of the newest measured-minus-predicted BESS power in the
+    /// loss/var bias carried forward, 0..=1.
+    pub bias_gain: f64,
+    /// Closed loop: lowest admissible node voltage, pu (ANSI C84.1 range A: 0.95).
+    pub v_min_pu: f64,
+    /// Closed loop: highest admissible node voltage, pu (ANSI C84.1 range A: 1.05).
+    pub v_max_pu: f64,
+    /// Closed loop: lowest admissible frequency, Hz.
+    pub f_min_hz: f64,
+    /// Closed loop: highest admissible frequency, Hz.
+    pub f_max_hz: f64,
 }
 
 impl Default for EmsSection {
@@ -386,6 +432,19 @@ impl Default for EmsSection {
             load_profile: None,
             pv_profile: None,
             coupling_passes: 4,
+            actual_load_profile: None,
+            actual_pv_profile: None,
+            plant_step_s: 60.0,
+            emt_window_s: 0.0,
+            horizon_s: 7200.0,
+            soc_value_per_kwh: None,
+            block_min_on_s: 900.0,
+            block_min_off_s: 900.0,
+            bias_gain: 0.5,
+            v_min_pu: 0.95,
+            v_max_pu: 1.05,
+            f_min_hz: 59.5,
+            f_max_hz: 60.5,
         }
     }
 }
@@ -590,6 +649,73 @@ impl Scenario {
         if e.coupling_passes == 0 {
             return Err(self.err("ems.coupling_passes", "must be at least 1".into()));
         }
+        let steps = e.interval_s / e.plant_step_s;
+        if !(e.plant_step_s >= 1.0 && steps >= 1.0 - 1e-9 && (steps - steps.round()).abs() < 1e-9) {
+            return Err(self.err(
+                "ems.plant_step_s",
+                format!(
+                    "must be at least 1 s and divide ems.interval_s = {} s, got {}",
+                    e.interval_s, e.plant_step_s
+                ),
+            ));
+        }
+        if !(0.0..=10.0).contains(&e.emt_window_s) {
+            return Err(self.err(
+                "ems.emt_window_s",
+                format!("must be within 0..10 s, got {}", e.emt_window_s),
+            ));
+        }
+        if !(e.horizon_s.is_finite() && e.horizon_s >= e.interval_s) {
+            return Err(self.err(
+                "ems.horizon_s",
+                format!(
+                    "must be at least ems.interval_s = {} s, got {}",
+                    e.interval_s, e.horizon_s
+                ),
+            ));
+        }
+        if let Some(v) = e.soc_value_per_kwh {
+            nonneg("ems.soc_value_per_kwh", v)?;
+        }
+        nonneg("ems.block_min_on_s", e.block_min_on_s)?;
+        nonneg("ems.block_min_off_s", e.block_min_off_s)?;
+        if !(0.0..=1.0).contains(&e.bias_gain) {
+            return Err(self.err(
+                "ems.bias_gain",
+                format!("must be within 0..1, got {}", e.bias_gain),
+            ));
+        }
+        if !(0.5 < e.v_min_pu && e.v_min_pu < 1.0 && 1.0 < e.v_max_pu && e.v_max_pu < 1.5) {
+            return Err(self.err(
+                "ems.v_min_pu",
+                format!(
+                    "need 0.5 < v_min_pu < 1 < v_max_pu < 1.5 pu, got {} and {}",
+                    e.v_min_pu, e.v_max_pu
+                ),
+            ));
+        }
+        let f0 = self.bess.f_setpoint_hz;
+        if !(e.f_min_hz < f0 && f0 < e.f_max_hz && e.f_min_hz > 0.5 * f0 && e.f_max_hz < 1.5 * f0) {
+            return Err(self.err(
+                "ems.f_min_hz",
+                format!(
+                    "need f_min_hz < bess.f_setpoint_hz = {f0} < f_max_hz (within 50 %), got {} and {}",
+                    e.f_min_hz, e.f_max_hz
+                ),
+            ));
+        }
+        if let Some(pf) = &self.feeder.phase_pf {
+            for (k, v) in [("a", pf.a), ("b", pf.b), ("c", pf.c)] {
+                if let Some(v) = v {
+                    if !(v > 0.0 && v <= 1.0) {
+                        return Err(self.err(
+                            &format!("feeder.phase_pf.{k}"),
+                            format!("must be in (0, 1], got {v}"),
+                        ));
+                    }
+                }
+            }
+        }
         if self.feeder.pcc_bus.trim().is_empty() {
             return Err(self.err("feeder.pcc_bus", "must not be empty".into()));
         }
@@ -631,6 +757,29 @@ impl Scenario {
             }),
             pcc_bus: pcc,
         }
+    }
+
+    /// Applies [`Feeder::phase_pf`]: every enabled load wholly on phase k gets
+    /// `Q = P tan(acos pf_k)` (lagging). Returns the number of loads changed.
+    pub fn apply_phase_pf(&self, net: &mut plant::network::Network) -> usize {
+        let Some(pf) = self.feeder.phase_pf else {
+            return 0;
+        };
+        let mut changed = 0;
+        for l in net.loads.iter_mut().filter(|l| l.enabled) {
+            let Ok(share) = crate::groups::load_phase_shares(l) else {
+                continue;
+            };
+            for (k, v) in [pf.a, pf.b, pf.c].into_iter().enumerate() {
+                if let Some(v) = v {
+                    if (share[k] - 1.0).abs() < 1e-12 {
+                        l.q_var = l.p_w * v.acos().tan();
+                        changed += 1;
+                    }
+                }
+            }
+        }
+        changed
     }
 
     /// A label for the transformer configuration: vector group, plus `+GT` with a

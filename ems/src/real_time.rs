@@ -1,0 +1,696 @@
+//! Real-time dispatch: a receding horizon re-planned at every dispatch interval.
+//!
+//! At interval t the scheduler solves the dispatch problem ([`crate::problem`]) over the
+//! intervals `t .. t + H` (H = `ems.horizon_s`, clipped at the window's end) with
+//!
+//! - the **actual** demand and PV available of interval t (the present is measured) and
+//!   the day-ahead **forecasts** for the later intervals, with the day-ahead plan's losses
+//!   and feeder vars at the forecast operating points;
+//! - the **SOC measured** on the plant as the initial SOC;
+//! - the **day-ahead SOC as guidance**: a soft lower target at the horizon's end equal to
+//!   the day-ahead SOC there, each kWh short priced at the day-ahead plan's marginal value
+//!   of stored energy at that time ([`crate::problem::Plan::soc_value_per_kwh`], floored
+//!   at 0) or at `ems.soc_value_per_kwh`; a horizon that reaches the window's end takes the
+//!   scenario's terminal requirement instead.
+//!
+//! So that planning-model errors do not repeat, three corrections come from measurement:
+//!
+//! 1. *Plant coupling of the present interval*: the planned operating point of interval t
+//!    (actual demand, groups shed, PV used) is solved in the scheduler's plant model and
+//!    its per-phase losses and feeder vars are fed back, with the sequence cone
+//!    re-linearised there (`sequence` limit), until the plan's BESS powers agree with the
+//!    model's within `COUPLING_TOL` of the phase rating (at most `ems.coupling_passes`
+//!    solves).
+//! 2. *Bias*: after the interval the plant's measured mean BESS P and Q per phase minus
+//!    the model's prediction at the interval-mean operating point (what one power flow at
+//!    the interval mean cannot see: the variation inside the interval, PV held under its
+//!    set point, the transients) updates a per-phase bias with gain `ems.bias_gain`; the
+//!    bias is added to the losses (vars) of every interval of the following horizons.
+//! 3. *Margins*: when the plant measured a VUF above the limit in an interval, the
+//!    unbalance limit of all following plans (the PUF limit, or the cone's bound) is
+//!    scaled by `limit / measured` (with 1 % to spare); likewise the rating when a
+//!    phase's |S| exceeded S/3, and the SOC bounds move inwards by a measured overshoot.
+//!    Margins only tighten.
+//!
+//! Discrete block groups keep a minimum on and off time: after a change of level the level
+//! is held (through [`DispatchProblem::shed_fixed`]) for `ems.block_min_off_s` when more
+//! was shed, `ems.block_min_on_s` when load was reconnected.
+//!
+//! The horizon is re-solved with one clarabel solver whose data are updated in place
+//! ([`crate::problem::Resolver`]); its shape changes only when a hold starts or ends and in
+//! the last H intervals of the day, where it is rebuilt.
+//!
+//! Everything the next interval depends on is in [`RealTimeState`] (serde), and each
+//! dispatch starts the plant model from the same voltages, so a run restored from a saved
+//! state continues exactly as the uninterrupted run.
+
+use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant, PlantInterval};
+use crate::groups::{LoadGroup, ShedMode};
+use crate::problem::{
+    DispatchProblem, GroupSeries, PlanStatus, ProblemError, Resolver, SequenceCone, SocTarget,
+    SolveOptions, TerminalSoc,
+};
+use crate::scenario::{LimitModel, Scenario};
+use num_complex::Complex64;
+use plant::network::Network;
+use plant::unbalance;
+use std::time::Instant;
+
+/// The plan's BESS powers and the plant model's agree within this fraction of the
+/// per-phase rating before the coupling of the present interval stops.
+pub const COUPLING_TOL: f64 = 0.005;
+
+/// Errors of the real-time scheduler; each names the interval and its start time.
+#[derive(Debug, thiserror::Error)]
+pub enum RealTimeError {
+    /// The plant model failed at the planned operating point.
+    #[error("real time, interval {interval} ({time}): plant model: {message}")]
+    Plant {
+        /// Interval index in the window.
+        interval: usize,
+        /// Interval start (local ISO 8601).
+        time: String,
+        /// Cause.
+        message: String,
+    },
+    /// The dispatch problem could not be solved.
+    #[error("real time, interval {interval} ({time}): {source}")]
+    Problem {
+        /// Interval index in the window.
+        interval: usize,
+        /// Interval start (local ISO 8601).
+        time: String,
+        /// Cause.
+        #[source]
+        source: Box<ProblemError>,
+    },
+    /// Inputs that do not fit the day-ahead plan.
+    #[error("real time, interval {interval}: {message}")]
+    Input {
+        /// Interval index in the window.
+        interval: usize,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Settings of the receding horizon (from the scenario's `[ems]` section).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealTimeSettings {
+    /// Horizon, intervals (at least 1).
+    pub horizon_intervals: usize,
+    /// Price per kWh short of the day-ahead SOC at the horizon's end; `None` = the
+    /// day-ahead marginal value of stored energy there.
+    pub soc_value_per_kwh: Option<f64>,
+    /// Intervals a reconnected block stays on.
+    pub min_on_intervals: usize,
+    /// Intervals a shed block stays off.
+    pub min_off_intervals: usize,
+    /// Weight of the newest measurement in the bias, 0..=1.
+    pub bias_gain: f64,
+    /// Solves at most per interval (plant coupling of the present interval).
+    pub coupling_passes: usize,
+    /// VUF limit, % (the cone's bound and the margin's reference).
+    pub vuf_limit_pct: f64,
+}
+
+impl RealTimeSettings {
+    /// The settings of a scenario.
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let e = &s.ems;
+        let n = |secs: f64| (secs / e.interval_s - 1e-9).ceil().max(0.0) as usize;
+        Self {
+            horizon_intervals: n(e.horizon_s).max(1),
+            soc_value_per_kwh: e.soc_value_per_kwh,
+            min_on_intervals: n(e.block_min_on_s),
+            min_off_intervals: n(e.block_min_off_s),
+            bias_gain: e.bias_gain,
+            coupling_passes: e.coupling_passes,
+            vuf_limit_pct: e.vuf_limit_pct,
+        }
+    }
+}
+
+/// A block group's held level.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Hold {
+    /// Shed fraction in force.
+    pub level: f64,
+    /// The level is fixed for the intervals before this one.
+    pub until: usize,
+}
+
+/// Everything the next dispatch depends on (saved in the run's journal).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RealTimeState {
+    /// The next interval to dispatch.
+    pub next_interval: usize,
+    /// Stored energy measured on the plant, kWh.
+    pub soc_kwh: f64,
+    /// Measured-minus-model BESS active power per phase carried forward, kW.
+    pub p_bias_kw: [f64; 3],
+    /// Measured-minus-model BESS reactive power per phase carried forward, kvar.
+    pub q_bias_kvar: [f64; 3],
+    /// Scale on the unbalance limit (PUF limit or cone bound), <= 1.
+    pub unbalance_scale: f64,
+    /// Scale on the rating, <= 1.
+    pub rating_scale: f64,
+    /// SOC bounds moved inwards by, % (low, high).
+    pub soc_margin_pct: [f64; 2],
+    /// BESS per-phase P measured in the last interval (ramp reference), kW.
+    pub last_p_kw: Option<[f64; 3]>,
+    /// Per group: the level applied last and how long it is held.
+    pub holds: Vec<Hold>,
+    /// PV set point in force (the last dispatch's), kW; `None` before the first.
+    pub pv_setpoint_kw: Option<f64>,
+}
+
+/// The present interval as it actually is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Actual {
+    /// Per group: demand per phase, kW (interval mean).
+    pub p_kw: Vec<[f64; 3]>,
+    /// Per group: reactive demand per phase, kvar.
+    pub q_kvar: Vec<[f64; 3]>,
+    /// Per group: demand over nominal (the plant's load multiplier).
+    pub multipliers: Vec<f64>,
+    /// PV available, kW (three phases).
+    pub pv_avail_kw: f64,
+}
+
+/// What the plant measured over an interval (the scheduler's feedback).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Measured {
+    /// Stored energy at the interval's end, kWh.
+    pub soc_kwh: f64,
+    /// Mean BESS active power per phase, kW.
+    pub p_mean_kw: [f64; 3],
+    /// Mean BESS reactive power per phase, kvar.
+    pub q_mean_kvar: [f64; 3],
+    /// BESS active power per phase at the interval's last step, kW.
+    pub p_last_kw: [f64; 3],
+    /// Largest VUF over the interval's steps (and EMT window), %.
+    pub vuf_max_pct: f64,
+    /// Largest per-phase |S| over the interval, kVA.
+    pub s_max_kva: f64,
+    /// Lowest SOC over the interval, %.
+    pub soc_min_pct: f64,
+    /// Highest SOC over the interval, %.
+    pub soc_max_pct: f64,
+}
+
+/// The scheduler's plant model at a planned operating point (as
+/// [`PlantInterval`], serialisable both ways).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Predicted {
+    /// BESS active power per phase, kW.
+    pub p_kw: [f64; 3],
+    /// BESS reactive power per phase, kvar.
+    pub q_kvar: [f64; 3],
+    /// PUF.
+    pub puf: f64,
+    /// PCC VUF, %.
+    pub vuf_pct: f64,
+    /// Lowest node voltage, pu.
+    pub v_min_pu: f64,
+    /// Highest node voltage, pu.
+    pub v_max_pu: f64,
+}
+
+impl From<&PlantInterval> for Predicted {
+    fn from(p: &PlantInterval) -> Self {
+        Self {
+            p_kw: p.p_kw,
+            q_kvar: p.q_kvar,
+            puf: p.puf,
+            vuf_pct: p.vuf_pct,
+            v_min_pu: p.v_min_pu,
+            v_max_pu: p.v_max_pu,
+        }
+    }
+}
+
+/// The dispatch of one interval.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Dispatch {
+    /// Interval index.
+    pub interval: usize,
+    /// Shed fraction per group (problem order).
+    pub shed_fraction: Vec<f64>,
+    /// Demand shed per phase, kW.
+    pub shed_kw: [f64; 3],
+    /// PV curtailed, kW (of the interval's mean available).
+    pub curtail_kw: f64,
+    /// PV available (actual interval mean), kW.
+    pub pv_avail_kw: f64,
+    /// PV active-power set point (cap), kW: available minus curtailed, or the rating
+    /// when nothing is curtailed.
+    pub pv_setpoint_kw: f64,
+    /// The plan's BESS P per phase, kW.
+    pub plan_p_kw: [f64; 3],
+    /// The plan's BESS Q per phase, kvar.
+    pub plan_q_kvar: [f64; 3],
+    /// The plan's SOC at the interval's end, %.
+    pub plan_soc_end_pct: f64,
+    /// The plant model at the planned operating point (interval means).
+    pub predicted: Predicted,
+    /// Predicted BESS P per phase including the bias, kW.
+    pub predicted_p_kw: [f64; 3],
+    /// Plan status (`WithSlack`: some limit could only be met with slack).
+    pub status: PlanStatus,
+    /// The plan's slack, if any (constraint, interval of the horizon, amount).
+    pub plan_violations: Vec<String>,
+    /// Solves made (coupling passes).
+    pub solves: usize,
+    /// Horizon length, intervals.
+    pub horizon: usize,
+    /// Soft SOC target at the horizon's end, % (none at the window's end).
+    pub soc_target_pct: Option<f64>,
+    /// Its price, per kWh.
+    pub soc_target_per_kwh: Option<f64>,
+    /// PUF limit enforced (puf model, after margins).
+    pub puf_limit: Option<f64>,
+    /// Wall time of the dispatch, s.
+    pub wall_s: f64,
+}
+
+/// The real-time scheduler (module doc).
+#[derive(Debug)]
+pub struct RealTime {
+    settings: RealTimeSettings,
+    da: DayAhead,
+    model: PlanningPlant,
+    v0: Vec<Complex64>,
+    resolver: Resolver,
+    state: RealTimeState,
+    limit: LimitModel,
+    times: Vec<String>,
+    /// Model prediction (without bias) of the dispatched interval, for [`RealTime::observe`].
+    pending: Option<(usize, [f64; 3], [f64; 3], f64)>,
+}
+
+impl RealTime {
+    /// A scheduler for the day of `da` on the scenario's plant, starting at interval 0
+    /// with the scenario's initial SOC.
+    pub fn new(
+        s: &Scenario,
+        feeder: &Network,
+        groups: &[LoadGroup],
+        da: DayAhead,
+    ) -> Result<Self, DayAheadError> {
+        let mut model = PlanningPlant::new(s, feeder, groups)?;
+        model.pf.solve().map_err(|e| DayAheadError::Plant {
+            interval: 0,
+            message: e.to_string(),
+        })?;
+        let v0 = model.pf.voltages().to_vec();
+        let b = &da.problem.bess;
+        let state = RealTimeState {
+            next_interval: 0,
+            soc_kwh: b.e_kwh * b.soc_initial_pct / 100.0,
+            p_bias_kw: [0.0; 3],
+            q_bias_kvar: [0.0; 3],
+            unbalance_scale: 1.0,
+            rating_scale: 1.0,
+            soc_margin_pct: [0.0; 2],
+            last_p_kw: da.problem.initial_p_kw,
+            holds: vec![
+                Hold {
+                    level: 0.0,
+                    until: 0
+                };
+                da.problem.groups.len()
+            ],
+            pv_setpoint_kw: None,
+        };
+        let times = da
+            .times
+            .iter()
+            .map(|t| t.format("%Y-%m-%dT%H:%M:%S").to_string())
+            .collect();
+        Ok(Self {
+            settings: RealTimeSettings::from_scenario(s),
+            limit: da.limit,
+            da,
+            model,
+            v0,
+            resolver: Resolver::new(SolveOptions::default()),
+            state,
+            times,
+            pending: None,
+        })
+    }
+
+    /// The day-ahead plan the scheduler is guided by.
+    pub fn day_ahead(&self) -> &DayAhead {
+        &self.da
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &RealTimeSettings {
+        &self.settings
+    }
+
+    /// The state (what the next dispatch depends on).
+    pub fn state(&self) -> &RealTimeState {
+        &self.state
+    }
+
+    /// Continues from a saved state.
+    pub fn restore(&mut self, state: RealTimeState) {
+        self.state = state;
+        self.pending = None;
+    }
+
+    /// Solver counters: (data updated in place, solver rebuilt, full solves).
+    pub fn solver_counts(&self) -> (usize, usize, usize) {
+        (
+            self.resolver.updated,
+            self.resolver.rebuilt,
+            self.resolver.full,
+        )
+    }
+
+    fn time(&self, t: usize) -> String {
+        self.times.get(t).cloned().unwrap_or_default()
+    }
+
+    /// The horizon problem of interval t (before the plant coupling of interval t).
+    fn horizon_problem(&self, t: usize, actual: &Actual) -> DispatchProblem {
+        let da = &self.da.problem;
+        let n = da.intervals();
+        let end = (t + self.settings.horizon_intervals).min(n);
+        let st = &self.state;
+        let groups: Vec<GroupSeries> = da
+            .groups
+            .iter()
+            .enumerate()
+            .map(|(g, grp)| {
+                let mut p_kw = vec![actual.p_kw[g]];
+                p_kw.extend_from_slice(&grp.p_kw[t + 1..end]);
+                let mut q_kvar = vec![actual.q_kvar[g]];
+                q_kvar.extend_from_slice(&grp.q_kvar[t + 1..end]);
+                GroupSeries {
+                    name: grp.name.clone(),
+                    priority: grp.priority,
+                    critical: grp.critical,
+                    shed: grp.shed.clone(),
+                    p_kw,
+                    q_kvar,
+                }
+            })
+            .collect();
+        let mut pv = vec![actual.pv_avail_kw];
+        pv.extend_from_slice(&da.pv_avail_kw[t + 1..end]);
+        let mut pr = DispatchProblem::new(da.dt_s, groups, pv, da.bess.clone());
+        pr.start = Some(self.time(t));
+        pr.rating = da.rating;
+        pr.weights = da.weights;
+        pr.initial_p_kw = st.last_p_kw;
+        pr.loss_kw = (t..end)
+            .map(|i| [0, 1, 2].map(|k| da.loss(i, k) + st.p_bias_kw[k]))
+            .collect();
+        pr.q_feeder_kvar = (t..end)
+            .map(|i| [0, 1, 2].map(|k| da.q_feeder(i, k) + st.q_bias_kvar[k]))
+            .collect();
+        // Battery: measured SOC, margins, rating scale.
+        let b = &mut pr.bess;
+        let soc0 = 100.0 * st.soc_kwh / b.e_kwh;
+        let lo = b.soc_min_pct + st.soc_margin_pct[0];
+        let hi = b.soc_max_pct - st.soc_margin_pct[1];
+        b.soc_min_pct = lo.min(soc0).max(0.0);
+        b.soc_max_pct = hi.max(soc0).min(100.0);
+        b.soc_initial_pct = soc0.clamp(b.soc_min_pct, b.soc_max_pct);
+        b.s_kva = da.bess.s_kva * st.rating_scale;
+        b.terminal = if end == n {
+            match da.bess.terminal {
+                TerminalSoc::AtLeast { soc_pct } => TerminalSoc::AtLeast {
+                    soc_pct: soc_pct.clamp(b.soc_min_pct, b.soc_max_pct),
+                },
+                other => other,
+            }
+        } else {
+            TerminalSoc::Free
+        };
+        // PUF limit: the same absolute power unbalance on the scaled rating.
+        pr.puf_max = da.puf_max.map(|p| p * st.unbalance_scale / st.rating_scale);
+        if !da.sequence.is_empty() {
+            pr.sequence = (t..end)
+                .map(|i| {
+                    let mut c = da.sequence_at(i).expect("cones").clone();
+                    c.bound *= st.unbalance_scale;
+                    c
+                })
+                .collect();
+        }
+        // Day-ahead SOC as guidance at the horizon's end.
+        if end < n {
+            let price = self
+                .settings
+                .soc_value_per_kwh
+                .unwrap_or_else(|| self.da.plan.soc_value_per_kwh[end].max(0.0));
+            pr.soc_target = Some(SocTarget {
+                soc_pct: self.da.plan.soc_pct[end],
+                per_kwh: price,
+            });
+        }
+        // Held block levels.
+        let h = end - t;
+        if st.holds.iter().any(|x| x.until > t) {
+            pr.shed_fixed = st
+                .holds
+                .iter()
+                .map(|x| {
+                    (0..h)
+                        .map(|i| (t + i < x.until).then_some(x.level))
+                        .collect()
+                })
+                .collect();
+        }
+        pr
+    }
+
+    /// Dispatches the next interval ([`RealTimeState::next_interval`]) from its actual
+    /// demand and PV.
+    pub fn dispatch(&mut self, actual: &Actual) -> Result<Dispatch, RealTimeError> {
+        let wall = Instant::now();
+        let t = self.state.next_interval;
+        let n = self.da.problem.intervals();
+        let groups = self.da.problem.groups.len();
+        if t >= n {
+            return Err(RealTimeError::Input {
+                interval: t,
+                message: format!("the window has {n} intervals"),
+            });
+        }
+        if actual.p_kw.len() != groups
+            || actual.q_kvar.len() != groups
+            || actual.multipliers.len() != groups
+        {
+            return Err(RealTimeError::Input {
+                interval: t,
+                message: format!(
+                    "actual demand for {} groups, the plan has {groups}",
+                    actual.p_kw.len()
+                ),
+            });
+        }
+        let time = self.time(t);
+        let plant_err = |e: DayAheadError| RealTimeError::Plant {
+            interval: t,
+            time: time.clone(),
+            message: e.to_string(),
+        };
+        let mut pr = self.horizon_problem(t, actual);
+        let s_phase = self.model.s_phase_kva;
+        let vuf_limit = self.settings.vuf_limit_pct / 100.0;
+        let bias_p = self.state.p_bias_kw;
+        let mut solves = 0;
+        let (plan, model_st) = loop {
+            solves += 1;
+            let plan = self
+                .resolver
+                .solve(&pr)
+                .map_err(|e| RealTimeError::Problem {
+                    interval: t,
+                    time: time.clone(),
+                    source: Box::new(e),
+                })?;
+            let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[0]).collect();
+            let pv_used = pr.pv_avail_kw[0] - plan.curtail_kw[0];
+            self.model.pf.set_voltages(&self.v0);
+            let st = self
+                .model
+                .solve(t, &actual.multipliers, &shed, pv_used)
+                .map_err(plant_err)?;
+            let mut loss = [0.0; 3];
+            let mut qf = [0.0; 3];
+            let mut err = 0.0f64;
+            for k in 0..3 {
+                let served: f64 = pr
+                    .groups
+                    .iter()
+                    .zip(&shed)
+                    .map(|(g, x)| (1.0 - x) * g.p_kw[0][k])
+                    .sum();
+                let served_q: f64 = pr
+                    .groups
+                    .iter()
+                    .zip(&shed)
+                    .map(|(g, x)| (1.0 - x) * g.q_kvar[0][k])
+                    .sum();
+                loss[k] = st.p_kw[k] - (served - pv_used / 3.0) + bias_p[k];
+                qf[k] = st.q_kvar[k] - served_q + self.state.q_bias_kvar[k];
+                err = err.max((st.p_kw[k] + bias_p[k] - plan.p_kw[0][k]).abs());
+            }
+            let cone = if self.limit == LimitModel::Sequence {
+                let m = unbalance::sequence_model_at(
+                    &mut self.model.pf,
+                    &self.model.handles,
+                    self.model.probes,
+                )
+                .map_err(|e| RealTimeError::Plant {
+                    interval: t,
+                    time: time.clone(),
+                    message: e.to_string(),
+                })?;
+                let mut c: SequenceCone = day_ahead::sequence_cone(&m, s_phase, vuf_limit);
+                c.bound *= self.state.unbalance_scale;
+                Some(c)
+            } else {
+                None
+            };
+            // A cone linearised at the planned point that the plan violates needs one
+            // more solve even when the powers agree.
+            let cone_ok = cone.as_ref().is_none_or(|c| {
+                cone_value(c, &plan.p_kw[0], &plan.q_kvar[0]) <= c.bound * (1.0 + 1e-3)
+            });
+            if (err <= COUPLING_TOL * s_phase && cone_ok) || solves >= self.settings.coupling_passes
+            {
+                break (plan, st);
+            }
+            pr.loss_kw[0] = loss;
+            pr.q_feeder_kvar[0] = qf;
+            if let Some(c) = cone {
+                if pr.sequence.is_empty() {
+                    pr.sequence = vec![c; pr.intervals()];
+                } else {
+                    pr.sequence[0] = c;
+                }
+            }
+        };
+        let shed_fraction: Vec<f64> = plan.shed_fraction.iter().map(|g| g[0]).collect();
+        // Holds of block groups.
+        for (g, grp) in self.da.problem.groups.iter().enumerate() {
+            let hold = &mut self.state.holds[g];
+            let x = shed_fraction[g];
+            if matches!(grp.shed, ShedMode::Blocks { .. }) && (x - hold.level).abs() > 1e-9 {
+                let span = if x > hold.level {
+                    self.settings.min_off_intervals
+                } else {
+                    self.settings.min_on_intervals
+                };
+                *hold = Hold {
+                    level: x,
+                    until: t + span,
+                };
+            } else {
+                hold.level = x;
+            }
+        }
+        let curtail = plan.curtail_kw[0];
+        let pv_setpoint_kw = if curtail > 1e-6 {
+            (actual.pv_avail_kw - curtail).max(0.0)
+        } else {
+            self.model
+                .handles
+                .pv
+                .map(|i| self.model.pf.network().inverters[i].rating_va / 1e3)
+                .unwrap_or(0.0)
+                .max(actual.pv_avail_kw)
+        };
+        self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
+        let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
+        self.pending = Some((t, model_st.p_kw, model_st.q_kvar, plan.soc_pct[1]));
+        Ok(Dispatch {
+            interval: t,
+            shed_fraction,
+            shed_kw: plan.shed_kw[0],
+            curtail_kw: curtail,
+            pv_avail_kw: actual.pv_avail_kw,
+            pv_setpoint_kw,
+            plan_p_kw: plan.p_kw[0],
+            plan_q_kvar: plan.q_kvar[0],
+            plan_soc_end_pct: plan.soc_pct[1],
+            predicted: Predicted::from(&model_st),
+            predicted_p_kw,
+            status: plan.status,
+            plan_violations: plan.violations.iter().map(|v| v.to_string()).collect(),
+            solves,
+            horizon: pr.intervals(),
+            soc_target_pct: pr.soc_target.map(|s| s.soc_pct),
+            soc_target_per_kwh: pr.soc_target.map(|s| s.per_kwh),
+            puf_limit: pr.puf_max,
+            wall_s: wall.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Takes the plant's measurement of the dispatched interval: SOC, bias, margins; the
+    /// next dispatch is of the following interval.
+    pub fn observe(&mut self, m: &Measured) {
+        let g = self.settings.bias_gain;
+        let st = &mut self.state;
+        let mut plan_soc_end = 100.0 * m.soc_kwh / self.da.problem.bess.e_kwh;
+        if let Some((_, p, q, soc_end)) = self.pending.take() {
+            plan_soc_end = soc_end;
+            for k in 0..3 {
+                let ep = m.p_mean_kw[k] - p[k];
+                let eq = m.q_mean_kvar[k] - q[k];
+                st.p_bias_kw[k] += g * (ep - st.p_bias_kw[k]);
+                st.q_bias_kvar[k] += g * (eq - st.q_bias_kvar[k]);
+            }
+        }
+        let lim = self.settings.vuf_limit_pct;
+        if m.vuf_max_pct > lim {
+            st.unbalance_scale *= 0.99 * lim / m.vuf_max_pct;
+        }
+        // Rating: the plant exceeded S/3 by what the plan (at its scaled rating) did not
+        // foresee; the next plans keep that much (plus 0.1 %) below S/3.
+        let s_phase = self.da.problem.bess.phase_rating_kva();
+        if m.s_max_kva > s_phase {
+            let unforeseen = m.s_max_kva - s_phase * st.rating_scale;
+            st.rating_scale = st
+                .rating_scale
+                .min(1.0 - unforeseen / s_phase - 1e-3)
+                .max(0.5);
+        }
+        let b = &self.da.problem.bess;
+        // SOC: outside its limits by more than the plan foresaw (plan's end SOC minus
+        // the plant's); the next plans keep that far inside.
+        let m_end = 100.0 * m.soc_kwh / b.e_kwh;
+        let unforeseen = plan_soc_end - m_end;
+        if m.soc_min_pct < b.soc_min_pct && unforeseen > 0.0 {
+            st.soc_margin_pct[0] = st.soc_margin_pct[0].max(unforeseen + 1e-3);
+        }
+        if m.soc_max_pct > b.soc_max_pct && unforeseen < 0.0 {
+            st.soc_margin_pct[1] = st.soc_margin_pct[1].max(-unforeseen + 1e-3);
+        }
+        st.soc_kwh = m.soc_kwh;
+        st.last_p_kw = Some(m.p_last_kw);
+        st.next_interval += 1;
+    }
+}
+
+/// `||rows u + offset||` of a cone at the powers (kW, kvar).
+fn cone_value(c: &SequenceCone, p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    let u = [p[0], p[1], p[2], q[0], q[1], q[2]];
+    c.rows
+        .iter()
+        .zip(&c.offset)
+        .map(|(r, o)| {
+            let v: f64 = r.iter().zip(&u).map(|(a, b)| a * b).sum::<f64>() + o;
+            v * v
+        })
+        .sum::<f64>()
+        .sqrt()
+}

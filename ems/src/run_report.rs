@@ -1,0 +1,760 @@
+//! Outputs of a closed-loop day ([`crate::verify`]): `intervals.csv`, `steps.csv`,
+//! `violations.csv`, `summary.json`, the paper's Fig. 6 as `fig6.svg`, and one
+//! self-contained `report.html`.
+//!
+//! Powers are positive when the BESS discharges; energies integrate the plant steps
+//! (`steps.csv`); every figure is what the plant measured, except the columns named
+//! `plan_*` (the real-time plan), `pred_*` (the scheduler's plant model at the planned
+//! interval-mean operating point) and `da_*` (the day-ahead plan).
+//!
+//! `intervals.csv`, one row per dispatch interval: `time`, `interval`, the dispatch
+//! (`shed_a_kw..shed_c_kw`, `curtail_kw`, `pv_avail_kw`, `pv_setpoint_kw`, `shed_<group>`
+//! fractions), the plan (`plan_p_a_kw..`, `plan_soc_pct`, `soc_target_pct`,
+//! `puf_limit`, `status`, `solves`), the prediction (`pred_p_a_kw..`, `pred_vuf_pct`), the
+//! plant's means over the interval's steps (`p_a_kw..`, `q_a_kvar..`), its extremes
+//! (`puf_max`, `vuf_max_pct`, `v_min_pu`, `v_max_pu`, `f_min_hz`, `f_max_hz`, with the EMT
+//! window when one ran), `soc_pct` (plant, interval end), `violations` (count) and
+//! `violation_kinds`.
+
+use crate::day_ahead::DayAhead;
+use crate::svg::{self, Chart, Series};
+use crate::verify::{IntervalRecord, ViolationKind};
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// Schema version of `summary.json`.
+pub const SUMMARY_SCHEMA_VERSION: u32 = 1;
+
+/// Energy totals of a day, kWh.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Energy {
+    /// Demand of all groups.
+    pub demand_kwh: f64,
+    /// Demand served.
+    pub served_kwh: f64,
+    /// Demand shed.
+    pub shed_kwh: f64,
+    /// PV available.
+    pub pv_avail_kwh: f64,
+    /// PV used.
+    pub pv_used_kwh: f64,
+    /// PV curtailed (available minus used).
+    pub curtailed_kwh: f64,
+}
+
+/// The day-ahead plan's own figures, for comparison.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DayAheadFigures {
+    /// Served, kWh (forecast demand).
+    pub served_kwh: f64,
+    /// Shed, kWh.
+    pub shed_kwh: f64,
+    /// Curtailed, kWh (forecast PV).
+    pub curtailed_kwh: f64,
+    /// Largest VUF the plant predicts at the planned points, %.
+    pub max_vuf_pct: f64,
+    /// SOC at the window's end, %.
+    pub soc_end_pct: f64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// Schema version.
+    pub schema_version: u32,
+    /// Scenario name.
+    pub scenario: String,
+    /// Unbalance-limit model (`puf` or `sequence`).
+    pub limit: String,
+    /// PUF limit of the day-ahead plan (puf model).
+    pub puf_limit: Option<f64>,
+    /// VUF limit, %.
+    pub vuf_limit_pct: f64,
+    /// Dispatch interval, s.
+    pub interval_s: f64,
+    /// Plant step, s.
+    pub plant_step_s: f64,
+    /// EMT window per dispatch step, s (0 = none).
+    pub emt_window_s: f64,
+    /// Forecast and actual profiles (as given).
+    pub profiles: BTreeMap<String, String>,
+    /// Dispatch intervals run.
+    pub intervals: usize,
+    /// Plant steps run.
+    pub steps: usize,
+    /// EMT windows run.
+    pub emt_windows: usize,
+    /// Violations (limit exceeded at a plant step or EMT window).
+    pub violations: usize,
+    /// Violations by kind (`vuf`, `voltage`, `loading`, `soc`, `frequency`).
+    pub violations_by_kind: BTreeMap<String, usize>,
+    /// Intervals with at least one violation.
+    pub violation_intervals: usize,
+    /// Largest PCC VUF, %.
+    pub max_vuf_pct: f64,
+    /// Largest PUF.
+    pub max_puf: f64,
+    /// Lowest node voltage, pu.
+    pub v_min_pu: f64,
+    /// Highest node voltage, pu.
+    pub v_max_pu: f64,
+    /// Lowest frequency, Hz.
+    pub f_min_hz: f64,
+    /// Highest frequency, Hz.
+    pub f_max_hz: f64,
+    /// Largest per-phase BESS |S| over its rating S/3.
+    pub max_loading: f64,
+    /// Demand, kWh.
+    pub demand_kwh: f64,
+    /// Served, kWh.
+    pub served_kwh: f64,
+    /// Shed, kWh.
+    pub shed_kwh: f64,
+    /// PV available, kWh.
+    pub pv_avail_kwh: f64,
+    /// PV used, kWh.
+    pub pv_used_kwh: f64,
+    /// Curtailed, kWh.
+    pub curtailed_kwh: f64,
+    /// SOC at the start, %.
+    pub soc_start_pct: f64,
+    /// SOC at the end (plant), %.
+    pub soc_end_pct: f64,
+    /// Lowest SOC (plant), %.
+    pub soc_min_pct: f64,
+    /// Highest SOC (plant), %.
+    pub soc_max_pct: f64,
+    /// Largest |plant SOC - real-time plan's SOC| at an interval's end, % of capacity.
+    pub soc_plan_error_max_pct: f64,
+    /// Largest |measured mean BESS P - predicted| over intervals and phases, kW.
+    pub p_prediction_error_max_kw: f64,
+    /// Real-time solves (coupling passes included).
+    pub solves: usize,
+    /// Intervals whose plan needed slack.
+    pub plans_with_slack: usize,
+    /// The scheduler's margins at the end: unbalance-limit scale, rating scale, SOC
+    /// margins (low, high, %).
+    pub final_margins: [f64; 4],
+    /// The day-ahead plan's figures.
+    pub day_ahead: DayAheadFigures,
+    /// Wall time of this invocation, s (day-ahead plan, closed loop, outputs).
+    pub wall_s: f64,
+    /// Timing (differs from run to run).
+    pub timing: Timing,
+}
+
+/// Timing figures.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Timing {
+    /// Day-ahead plan, s.
+    pub day_ahead_s: f64,
+    /// Sum of the intervals' wall times over the journal (across resumes), s.
+    pub closed_loop_s: f64,
+    /// Sum of the dispatch (re-plan) wall times, s.
+    pub dispatch_s: f64,
+    /// Intervals run by this invocation (the others came from the journal).
+    pub intervals_this_run: usize,
+    /// Solves with data updated in place in the kept solver (this invocation).
+    pub solver_updated: usize,
+    /// Solves that rebuilt the kept solver (this invocation).
+    pub solver_rebuilt: usize,
+    /// Solves handed to the full solve path (this invocation).
+    pub solver_full: usize,
+}
+
+/// First line of a run's journal (`journal.jsonl`): what the records belong to.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JournalHeader {
+    /// Always `gfems run`.
+    pub journal: String,
+    /// Journal schema version.
+    pub schema_version: u32,
+    /// Fingerprint of the run's inputs (scenario, limit model, profiles' contents).
+    pub fingerprint: String,
+    /// Intervals of the day.
+    pub intervals: usize,
+}
+
+impl JournalHeader {
+    /// One JSON line (no newline).
+    pub fn to_line(&self) -> String {
+        serde_json::to_string(self).expect("plain data serialises")
+    }
+
+    /// Parses a line written by [`JournalHeader::to_line`].
+    pub fn from_line(line: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(line)
+    }
+}
+
+impl IntervalRecord {
+    /// One JSON line (no newline); floats round-trip exactly.
+    pub fn to_line(&self) -> String {
+        serde_json::to_string(self).expect("plain data serialises")
+    }
+
+    /// Parses a line written by [`IntervalRecord::to_line`].
+    pub fn from_line(line: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(line)
+    }
+}
+
+/// Energy totals integrated over the plant steps.
+pub fn energy(records: &[IntervalRecord], step_s: f64) -> Energy {
+    let h = step_s / 3600.0;
+    let mut e = Energy::default();
+    for s in records.iter().flat_map(|r| &r.steps) {
+        e.demand_kwh += s.demand_kw * h;
+        e.served_kwh += s.served_kw * h;
+        e.pv_avail_kwh += s.pv_avail_kw * h;
+        e.pv_used_kwh += s.pv_kw * h;
+    }
+    e.shed_kwh = e.demand_kwh - e.served_kwh;
+    e.curtailed_kwh = e.pv_avail_kwh - e.pv_used_kwh;
+    e
+}
+
+/// What a summary is made of besides the records.
+#[derive(Debug, Clone)]
+pub struct SummaryInputs<'a> {
+    /// Scenario name.
+    pub scenario: &'a str,
+    /// The day-ahead plan.
+    pub da: &'a DayAhead,
+    /// Dispatch interval, s.
+    pub interval_s: f64,
+    /// Plant step, s.
+    pub plant_step_s: f64,
+    /// EMT window, s.
+    pub emt_window_s: f64,
+    /// Per-phase rating, kVA.
+    pub s_phase_kva: f64,
+    /// Profiles by role.
+    pub profiles: BTreeMap<String, String>,
+    /// Wall time of this invocation, s.
+    pub wall_s: f64,
+    /// Timing.
+    pub timing: Timing,
+}
+
+/// The summary of a closed-loop day.
+pub fn summarize(records: &[IntervalRecord], x: &SummaryInputs<'_>) -> Summary {
+    let e = energy(records, x.plant_step_s);
+    let steps = || records.iter().flat_map(|r| &r.steps);
+    let mut by_kind: BTreeMap<String, usize> = ViolationKind::ALL
+        .iter()
+        .map(|k| (k.name().to_string(), 0))
+        .collect();
+    for v in records.iter().flat_map(|r| &r.violations) {
+        *by_kind.entry(v.kind.name().to_string()).or_default() += 1;
+    }
+    let fold = |f: &dyn Fn(&IntervalRecord) -> f64, max: bool| {
+        records.iter().map(f).fold(
+            if max {
+                f64::NEG_INFINITY
+            } else {
+                f64::INFINITY
+            },
+            |a, b| if max { a.max(b) } else { a.min(b) },
+        )
+    };
+    let da = x.da;
+    let b = &da.problem.bess;
+    let last = records.last();
+    let mut soc_err = 0.0f64;
+    let mut p_err = 0.0f64;
+    for r in records {
+        soc_err =
+            soc_err.max((100.0 * r.measured.soc_kwh / b.e_kwh - r.dispatch.plan_soc_end_pct).abs());
+        for k in 0..3 {
+            p_err = p_err.max((r.measured.p_mean_kw[k] - r.dispatch.predicted_p_kw[k]).abs());
+        }
+    }
+    let s = last.map(|r| r.state.clone());
+    Summary {
+        schema_version: SUMMARY_SCHEMA_VERSION,
+        scenario: x.scenario.to_string(),
+        limit: format!("{:?}", da.limit).to_lowercase(),
+        puf_limit: da.puf_limit,
+        vuf_limit_pct: da.vuf_limit_pct,
+        interval_s: x.interval_s,
+        plant_step_s: x.plant_step_s,
+        emt_window_s: x.emt_window_s,
+        profiles: x.profiles.clone(),
+        intervals: records.len(),
+        steps: steps().count(),
+        emt_windows: records.iter().filter(|r| r.emt.is_some()).count(),
+        violations: records.iter().map(|r| r.violations.len()).sum(),
+        violations_by_kind: by_kind,
+        violation_intervals: records.iter().filter(|r| !r.violations.is_empty()).count(),
+        max_vuf_pct: fold(&|r| r.measured.vuf_max_pct, true),
+        max_puf: steps().map(|s| s.puf).fold(0.0, f64::max),
+        v_min_pu: fold(&|r| interval_v(r).0, false),
+        v_max_pu: fold(&|r| interval_v(r).1, true),
+        f_min_hz: fold(&|r| interval_f(r).0, false),
+        f_max_hz: fold(&|r| interval_f(r).1, true),
+        max_loading: fold(&|r| r.measured.s_max_kva, true) / x.s_phase_kva,
+        demand_kwh: e.demand_kwh,
+        served_kwh: e.served_kwh,
+        shed_kwh: e.shed_kwh,
+        pv_avail_kwh: e.pv_avail_kwh,
+        pv_used_kwh: e.pv_used_kwh,
+        curtailed_kwh: e.curtailed_kwh,
+        soc_start_pct: b.soc_initial_pct,
+        soc_end_pct: last.map_or(b.soc_initial_pct, |r| 100.0 * r.measured.soc_kwh / b.e_kwh),
+        soc_min_pct: fold(&|r| r.measured.soc_min_pct, false),
+        soc_max_pct: fold(&|r| r.measured.soc_max_pct, true),
+        soc_plan_error_max_pct: soc_err,
+        p_prediction_error_max_kw: p_err,
+        solves: records.iter().map(|r| r.dispatch.solves).sum(),
+        plans_with_slack: records
+            .iter()
+            .filter(|r| r.dispatch.status == crate::problem::PlanStatus::WithSlack)
+            .count(),
+        final_margins: s.map_or([1.0, 1.0, 0.0, 0.0], |s| {
+            [
+                s.unbalance_scale,
+                s.rating_scale,
+                s.soc_margin_pct[0],
+                s.soc_margin_pct[1],
+            ]
+        }),
+        day_ahead: DayAheadFigures {
+            served_kwh: da.plan.totals.served_kwh,
+            shed_kwh: da.plan.totals.shed_kwh,
+            curtailed_kwh: da.plan.totals.curtailed_kwh,
+            max_vuf_pct: da.plant.iter().map(|p| p.vuf_pct).fold(0.0, f64::max),
+            soc_end_pct: da.plan.soc_pct.last().copied().unwrap_or(f64::NAN),
+        },
+        wall_s: x.wall_s,
+        timing: x.timing,
+    }
+}
+
+/// Lowest and highest node voltage of an interval (steps and EMT window at the PCC), pu.
+fn interval_v(r: &IntervalRecord) -> (f64, f64) {
+    let mut lo = r
+        .steps
+        .iter()
+        .map(|s| s.v_min_pu)
+        .fold(f64::INFINITY, f64::min);
+    let mut hi = r
+        .steps
+        .iter()
+        .map(|s| s.v_max_pu)
+        .fold(f64::NEG_INFINITY, f64::max);
+    if let Some(e) = &r.emt {
+        lo = lo.min(e.v_pcc_min_pu);
+        hi = hi.max(e.v_pcc_max_pu);
+    }
+    (lo, hi)
+}
+
+/// Lowest and highest frequency of an interval, Hz.
+fn interval_f(r: &IntervalRecord) -> (f64, f64) {
+    let mut lo = r.steps.iter().map(|s| s.f_hz).fold(f64::INFINITY, f64::min);
+    let mut hi = r
+        .steps
+        .iter()
+        .map(|s| s.f_hz)
+        .fold(f64::NEG_INFINITY, f64::max);
+    if let Some(e) = &r.emt {
+        lo = lo.min(e.f_min_hz);
+        hi = hi.max(e.f_max_hz);
+    }
+    (lo, hi)
+}
+
+/// `summary.json` text.
+pub fn summary_json(s: &Summary) -> String {
+    let mut t = serde_json::to_string_pretty(s).expect("plain data serialises");
+    t.push('\n');
+    t
+}
+
+fn csv_text(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// `intervals.csv` (module doc).
+pub fn intervals_csv(records: &[IntervalRecord], group_names: &[String], e_kwh: f64) -> String {
+    let mut o = String::from(
+        "time,interval,shed_a_kw,shed_b_kw,shed_c_kw,curtail_kw,pv_avail_kw,pv_setpoint_kw",
+    );
+    for g in group_names {
+        let _ = write!(o, ",shed_{g}");
+    }
+    o.push_str(",plan_p_a_kw,plan_p_b_kw,plan_p_c_kw,plan_soc_pct,soc_target_pct,puf_limit,status,solves,pred_p_a_kw,pred_p_b_kw,pred_p_c_kw,pred_vuf_pct,p_a_kw,p_b_kw,p_c_kw,q_a_kvar,q_b_kvar,q_c_kvar,puf_max,vuf_max_pct,v_min_pu,v_max_pu,f_min_hz,f_max_hz,soc_pct,violations,violation_kinds\n");
+    for r in records {
+        let d = &r.dispatch;
+        let _ = write!(
+            o,
+            "{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+            r.time,
+            r.interval,
+            d.shed_kw[0],
+            d.shed_kw[1],
+            d.shed_kw[2],
+            d.curtail_kw,
+            d.pv_avail_kw,
+            d.pv_setpoint_kw
+        );
+        for x in &d.shed_fraction {
+            let _ = write!(o, ",{x:.4}");
+        }
+        let (vlo, vhi) = interval_v(r);
+        let (flo, fhi) = interval_f(r);
+        let mut kinds: Vec<&str> = r.violations.iter().map(|v| v.kind.name()).collect();
+        kinds.sort_unstable();
+        kinds.dedup();
+        let m = &r.measured;
+        let _ = writeln!(
+            o,
+            ",{:.3},{:.3},{:.3},{:.4},{},{},{:?},{},{:.3},{:.3},{:.3},{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.5},{:.5},{:.4},{:.4},{:.4},{},{}",
+            d.plan_p_kw[0],
+            d.plan_p_kw[1],
+            d.plan_p_kw[2],
+            d.plan_soc_end_pct,
+            d.soc_target_pct.map(|x| format!("{x:.4}")).unwrap_or_default(),
+            d.puf_limit.map(|x| format!("{x:.4}")).unwrap_or_default(),
+            d.status,
+            d.solves,
+            d.predicted_p_kw[0],
+            d.predicted_p_kw[1],
+            d.predicted_p_kw[2],
+            d.predicted.vuf_pct,
+            m.p_mean_kw[0],
+            m.p_mean_kw[1],
+            m.p_mean_kw[2],
+            m.q_mean_kvar[0],
+            m.q_mean_kvar[1],
+            m.q_mean_kvar[2],
+            r.steps.iter().map(|s| s.puf).fold(0.0, f64::max),
+            m.vuf_max_pct,
+            vlo,
+            vhi,
+            flo,
+            fhi,
+            100.0 * m.soc_kwh / e_kwh,
+            r.violations.len(),
+            kinds.join(";")
+        );
+    }
+    o
+}
+
+/// `steps.csv`: one row per plant step.
+pub fn steps_csv(records: &[IntervalRecord]) -> String {
+    let mut o = String::from("time,interval,demand_kw,served_kw,pv_avail_kw,pv_kw,p_a_kw,p_b_kw,p_c_kw,q_a_kvar,q_b_kvar,q_c_kvar,puf,vuf_pct,vuf_iec_pct,v_pcc_a_pu,v_pcc_b_pu,v_pcc_c_pu,v_min_pu,v_min_node,v_max_pu,v_max_node,f_hz,soc_pct\n");
+    for r in records {
+        for s in &r.steps {
+            let _ = writeln!(
+                o,
+                "{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{},{:.5},{},{:.4},{:.4}",
+                s.time,
+                r.interval,
+                s.demand_kw,
+                s.served_kw,
+                s.pv_avail_kw,
+                s.pv_kw,
+                s.p_kw[0],
+                s.p_kw[1],
+                s.p_kw[2],
+                s.q_kvar[0],
+                s.q_kvar[1],
+                s.q_kvar[2],
+                s.puf,
+                s.vuf_pct,
+                s.vuf_iec_pct,
+                s.v_pcc_pu[0],
+                s.v_pcc_pu[1],
+                s.v_pcc_pu[2],
+                s.v_min_pu,
+                s.v_min_node,
+                s.v_max_pu,
+                s.v_max_node,
+                s.f_hz,
+                s.soc_pct
+            );
+        }
+    }
+    o
+}
+
+/// `violations.csv`: every violation with its time, kind, value, limit and cause.
+pub fn violations_csv(records: &[IntervalRecord]) -> String {
+    let mut o = String::from("time,interval,kind,value,limit,unit,cause\n");
+    for v in records.iter().flat_map(|r| &r.violations) {
+        let _ = writeln!(
+            o,
+            "{},{},{},{:.5},{:.5},{},{}",
+            v.time,
+            v.interval,
+            v.kind.name(),
+            v.value,
+            v.limit,
+            v.unit,
+            csv_text(&v.cause)
+        );
+    }
+    o
+}
+
+/// Hours since midnight of an ISO 8601 local time.
+fn hours(t: &str) -> f64 {
+    chrono::NaiveDateTime::parse_from_str(t, "%Y-%m-%dT%H:%M:%S")
+        .map(|d| {
+            use chrono::Timelike;
+            d.hour() as f64 + d.minute() as f64 / 60.0 + d.second() as f64 / 3600.0
+        })
+        .unwrap_or(f64::NAN)
+}
+
+fn line(label: &str, color: &str, points: Vec<(f64, f64)>) -> Series {
+    let mut s = Series::line(label, color, points);
+    s.markers = false;
+    s
+}
+
+/// The paper's Fig. 6 for the closed-loop day, stacked: (a) PV and load power, (b) BESS
+/// power per phase, (b') PUF, (c) PCC voltage per phase, (c') VUF, and the SOC against
+/// the day-ahead plan.
+pub fn fig6_charts(records: &[IntervalRecord], da: &DayAhead) -> Vec<Chart> {
+    let steps: Vec<(f64, &crate::verify::StepRecord)> = records
+        .iter()
+        .flat_map(|r| r.steps.iter().map(|s| (hours(&s.time), s)))
+        .collect();
+    let pts = |f: &dyn Fn(&crate::verify::StepRecord) -> f64| -> Vec<(f64, f64)> {
+        steps.iter().map(|(h, s)| (*h, f(s))).collect()
+    };
+    let x = "time of day (h)";
+    let phase_colors = ["#1f77b4", "#d62728", "#2ca02c"];
+    let mut a = Chart::new("(a) PV and load power", x, "kW");
+    a.series
+        .push(line("load demand", "#7f7f7f", pts(&|s| s.demand_kw)));
+    a.series
+        .push(line("load served", "#000000", pts(&|s| s.served_kw)));
+    a.series
+        .push(line("PV available", "#ffbb33", pts(&|s| s.pv_avail_kw)));
+    a.series
+        .push(line("PV output", "#ff7f0e", pts(&|s| s.pv_kw)));
+    let mut b = Chart::new("(b) BESS power per phase (+ = discharging)", x, "kW");
+    for k in 0..3 {
+        b.series.push(line(
+            &format!("P{}", ['a', 'b', 'c'][k]),
+            phase_colors[k],
+            pts(&|s| s.p_kw[k]),
+        ));
+    }
+    let mut b2 = Chart::new("(b') PUF of the BESS phase powers", x, "PUF");
+    b2.series.push(line("PUF", "#9467bd", pts(&|s| s.puf)));
+    if let Some(p) = da.puf_limit {
+        b2.hline(p, &format!("PUF limit {p:.3}"));
+    }
+    let mut c = Chart::new("(c) PCC phase voltage", x, "pu");
+    for k in 0..3 {
+        c.series.push(line(
+            &format!("V{}", ['a', 'b', 'c'][k]),
+            phase_colors[k],
+            pts(&|s| s.v_pcc_pu[k]),
+        ));
+    }
+    c.y_range = Some((0.95, 1.05));
+    let mut c2 = Chart::new("(c') PCC VUF (paper definition)", x, "VUF (%)");
+    c2.series.push(line("VUF", "#8c564b", pts(&|s| s.vuf_pct)));
+    c2.hline(da.vuf_limit_pct, &format!("limit {} %", da.vuf_limit_pct));
+    let mut d = Chart::new("State of charge", x, "SOC (%)");
+    d.series
+        .push(line("plant (closed loop)", "#17becf", pts(&|s| s.soc_pct)));
+    let da_pts: Vec<(f64, f64)> = da
+        .times
+        .iter()
+        .enumerate()
+        .map(|(t, time)| {
+            let h = hours(&time.format("%Y-%m-%dT%H:%M:%S").to_string()) + da.problem.dt_s / 3600.0;
+            (h, da.plan.soc_pct[t + 1])
+        })
+        .collect();
+    d.series.push(line("day-ahead plan", "#bcbd22", da_pts));
+    vec![a, b, b2, c, c2, d]
+}
+
+/// `fig6.svg`: [`fig6_charts`] stacked.
+pub fn fig6_svg(records: &[IntervalRecord], da: &DayAhead) -> String {
+    svg::stack(&fig6_charts(records, da), 900.0, 260.0)
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// `report.html`: the summary table, the violations (the first 200), and the Fig. 6
+/// plots inlined; no external resources.
+pub fn report_html(s: &Summary, records: &[IntervalRecord], da: &DayAhead) -> String {
+    let mut o = String::new();
+    let _ = write!(
+        o,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>gfems run: {}</title>\n<style>body{{font-family:sans-serif;margin:2em;max-width:960px}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;text-align:right}}th{{background:#f4f4f4}}td.l{{text-align:left}}</style></head><body>\n<h1>Closed-loop day: {}</h1>\n",
+        esc(&s.scenario),
+        esc(&s.scenario)
+    );
+    let _ = writeln!(
+        o,
+        "<p>Limit model <b>{}</b>{}, VUF limit {} %. {} dispatch intervals of {} s, plant steps of {} s, {}. Every figure below is measured on the plant unless it says plan.</p>",
+        esc(&s.limit),
+        s.puf_limit.map(|p| format!(" (PUF &le; {p:.3})")).unwrap_or_default(),
+        s.vuf_limit_pct,
+        s.intervals,
+        s.interval_s,
+        s.plant_step_s,
+        if s.emt_windows > 0 {
+            format!("{} EMT windows of {} s", s.emt_windows, s.emt_window_s)
+        } else {
+            "no EMT windows (phasor only)".to_string()
+        }
+    );
+    o.push_str("<h2>Summary</h2>\n<table>\n<tr><th>quantity</th><th>closed loop (plant)</th><th>day-ahead plan</th></tr>\n");
+    let row = |o: &mut String, name: &str, v: String, da: String| {
+        let _ = writeln!(
+            o,
+            "<tr><td class=\"l\">{name}</td><td>{v}</td><td>{da}</td></tr>"
+        );
+    };
+    row(
+        &mut o,
+        "demand, kWh",
+        format!("{:.0}", s.demand_kwh),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "served, kWh",
+        format!("{:.0}", s.served_kwh),
+        format!("{:.0}", s.day_ahead.served_kwh),
+    );
+    row(
+        &mut o,
+        "shed, kWh",
+        format!("{:.0}", s.shed_kwh),
+        format!("{:.0}", s.day_ahead.shed_kwh),
+    );
+    row(
+        &mut o,
+        "PV available, kWh",
+        format!("{:.0}", s.pv_avail_kwh),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "PV curtailed, kWh",
+        format!("{:.0}", s.curtailed_kwh),
+        format!("{:.0}", s.day_ahead.curtailed_kwh),
+    );
+    row(
+        &mut o,
+        "max VUF, %",
+        format!("{:.3}", s.max_vuf_pct),
+        format!("{:.3}", s.day_ahead.max_vuf_pct),
+    );
+    row(
+        &mut o,
+        "max PUF",
+        format!("{:.3}", s.max_puf),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "node voltage, pu",
+        format!("{:.4} .. {:.4}", s.v_min_pu, s.v_max_pu),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "frequency, Hz",
+        format!("{:.3} .. {:.3}", s.f_min_hz, s.f_max_hz),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "max BESS loading, |S|/(S/3)",
+        format!("{:.3}", s.max_loading),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "SOC start / end, %",
+        format!("{:.2} / {:.2}", s.soc_start_pct, s.soc_end_pct),
+        format!("{:.2} / {:.2}", s.soc_start_pct, s.day_ahead.soc_end_pct),
+    );
+    row(
+        &mut o,
+        "SOC min / max, %",
+        format!("{:.2} / {:.2}", s.soc_min_pct, s.soc_max_pct),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "violations",
+        format!("{}", s.violations),
+        String::new(),
+    );
+    for (k, n) in &s.violations_by_kind {
+        row(
+            &mut o,
+            &format!("&nbsp;&nbsp;{k}"),
+            format!("{n}"),
+            String::new(),
+        );
+    }
+    row(
+        &mut o,
+        "intervals with a violation",
+        format!("{}", s.violation_intervals),
+        String::new(),
+    );
+    row(
+        &mut o,
+        "wall time, s",
+        format!("{:.2}", s.wall_s),
+        format!("{:.2}", s.timing.day_ahead_s),
+    );
+    o.push_str("</table>\n");
+    let all: Vec<&crate::verify::Violation> = records.iter().flat_map(|r| &r.violations).collect();
+    let _ = writeln!(o, "<h2>Violations ({})</h2>", all.len());
+    if all.is_empty() {
+        o.push_str("<p>None: every limit held at every plant step.</p>\n");
+    } else {
+        o.push_str("<table>\n<tr><th>time</th><th>kind</th><th>value</th><th>limit</th><th>cause</th></tr>\n");
+        for v in all.iter().take(200) {
+            let _ = writeln!(
+                o,
+                "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{:.4} {}</td><td>{:.4} {}</td><td class=\"l\">{}</td></tr>",
+                esc(&v.time),
+                v.kind.name(),
+                v.value,
+                esc(&v.unit),
+                v.limit,
+                esc(&v.unit),
+                esc(&v.cause)
+            );
+        }
+        o.push_str("</table>\n");
+        if all.len() > 200 {
+            let _ = writeln!(
+                o,
+                "<p>... and {} more in violations.csv.</p>",
+                all.len() - 200
+            );
+        }
+    }
+    o.push_str("<h2>The day (paper Fig. 6)</h2>\n");
+    o.push_str(&fig6_svg(records, da));
+    o.push_str("</body></html>\n");
+    o
+}

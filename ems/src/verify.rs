@@ -1,0 +1,871 @@
+//! Closed-loop verification of a day: the real-time scheduler ([`crate::real_time`])
+//! dispatches each interval, the plant runs the interval, and every limit is checked on
+//! what the plant measured.
+//!
+//! Each dispatch interval t:
+//!
+//! 1. the scheduler dispatches t from the **actual** interval-mean demand and PV and the
+//!    SOC measured so far;
+//! 2. the dispatch is applied to the plant: each shed group's member loads are scaled by
+//!    `1 - shed fraction` (its breakers), and the PV plant gets an active-power set point
+//!    (available minus curtailed; output = min(available, set point) at every step);
+//! 3. at the dispatch step (the interval's boundary) an EMT window of `ems.emt_window_s`
+//!    runs if an [`EmtWindow`] is given (the default [`PhasorOnly`] runs none);
+//! 4. the plant steps through the interval in the phasor model every `ems.plant_step_s`
+//!    with the actual profiles averaged over each step (exact means of the
+//!    piecewise-linear samples, so the steps of an interval average to its interval
+//!    mean); at every step it measures the PCC VUF (paper definition), the node voltage
+//!    range over every feeder phase node, the BESS |S| per phase, the frequency (phasor:
+//!    the set point, which the secondary control restores; EMT windows say otherwise),
+//!    and the SOC, integrated from the plant's BESS power with the charge and discharge
+//!    efficiencies;
+//! 5. every limit exceeded at a step is a [`Violation`] with its time, kind, value, limit
+//!    and cause: `vuf` (VUF above `ems.vuf_limit_pct`), `voltage` (a node outside
+//!    `ems.v_min_pu..ems.v_max_pu`, ANSI C84.1 range A by default), `loading` (a phase's
+//!    |S| above S/3), `soc` (outside the SOC limits), `frequency` (outside
+//!    `ems.f_min_hz..ems.f_max_hz`);
+//! 6. the scheduler observes the measurement ([`crate::real_time::Measured`]).
+//!
+//! Each interval starts the plant's power flow from the same voltages, so an interval's
+//! results depend only on the dispatch state ([`crate::real_time::RealTimeState`]) and the
+//! profiles; [`ClosedLoop::restore`] continues a day exactly.
+
+use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant};
+use crate::groups::{self, GroupDemand, GroupError};
+use crate::profile::{self, ProfileError, ProfileKind, Resampled};
+use crate::real_time::{Actual, Dispatch, Measured, RealTime, RealTimeError, RealTimeState};
+use crate::scenario::Scenario;
+use num_complex::Complex64;
+use plant::bess;
+use std::path::Path;
+use std::time::Instant;
+
+/// Errors of the closed loop; each names the interval and time or the file.
+#[derive(Debug, thiserror::Error)]
+pub enum VerifyError {
+    /// An actual profile is unreadable or does not cover the window.
+    #[error(transparent)]
+    Profile(#[from] Box<ProfileError>),
+    /// Groups do not fit the actual profile.
+    #[error(transparent)]
+    Groups(#[from] Box<GroupError>),
+    /// The feeder, the plant or the day-ahead plan could not be built.
+    #[error(transparent)]
+    DayAhead(#[from] Box<DayAheadError>),
+    /// The real-time scheduler failed.
+    #[error(transparent)]
+    RealTime(#[from] Box<RealTimeError>),
+    /// The plant failed at a step.
+    #[error("closed loop, interval {interval}, step at {time}: plant: {message}")]
+    Plant {
+        /// Interval index.
+        interval: usize,
+        /// Step time (local ISO 8601).
+        time: String,
+        /// Cause.
+        message: String,
+    },
+    /// The EMT window failed.
+    #[error("closed loop, interval {interval}, EMT window at {time}: {message}")]
+    Emt {
+        /// Interval index.
+        interval: usize,
+        /// Window start (local ISO 8601).
+        time: String,
+        /// Cause.
+        message: String,
+    },
+    /// Forecast and actual profiles that do not fit together.
+    #[error("closed loop: {0}")]
+    Input(String),
+}
+
+/// What a violation is of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViolationKind {
+    /// PCC VUF above its limit.
+    Vuf,
+    /// A node voltage outside its range.
+    Voltage,
+    /// A BESS phase above its rating.
+    Loading,
+    /// SOC outside its limits.
+    Soc,
+    /// Frequency outside its band.
+    Frequency,
+}
+
+impl ViolationKind {
+    /// All kinds, in report order.
+    pub const ALL: [ViolationKind; 5] = [
+        ViolationKind::Vuf,
+        ViolationKind::Voltage,
+        ViolationKind::Loading,
+        ViolationKind::Soc,
+        ViolationKind::Frequency,
+    ];
+
+    /// Name as in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ViolationKind::Vuf => "vuf",
+            ViolationKind::Voltage => "voltage",
+            ViolationKind::Loading => "loading",
+            ViolationKind::Soc => "soc",
+            ViolationKind::Frequency => "frequency",
+        }
+    }
+}
+
+/// One limit exceeded at one plant step or EMT window.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Violation {
+    /// When (step start, or the EMT window's start; local ISO 8601).
+    pub time: String,
+    /// Dispatch interval.
+    pub interval: usize,
+    /// Kind.
+    pub kind: ViolationKind,
+    /// Measured value (unit in `unit`).
+    pub value: f64,
+    /// The limit it exceeded.
+    pub limit: f64,
+    /// Unit of value and limit.
+    pub unit: String,
+    /// Where and why (node, phase, operating point; `EMT` for a transient).
+    pub cause: String,
+}
+
+/// The plant at one step (means over the step).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StepRecord {
+    /// Step start (local ISO 8601).
+    pub time: String,
+    /// Demand of all groups, kW.
+    pub demand_kw: f64,
+    /// Demand served (not shed), kW.
+    pub served_kw: f64,
+    /// PV available, kW.
+    pub pv_avail_kw: f64,
+    /// PV output, kW.
+    pub pv_kw: f64,
+    /// BESS active power per phase at the PCC, kW (positive = discharging).
+    pub p_kw: [f64; 3],
+    /// BESS reactive power per phase, kvar.
+    pub q_kvar: [f64; 3],
+    /// Largest per-phase |S|, kVA.
+    pub s_max_kva: f64,
+    /// PUF of the BESS phase powers.
+    pub puf: f64,
+    /// PCC VUF, % (paper definition).
+    pub vuf_pct: f64,
+    /// PCC VUF, % (IEC |V2|/|V1|).
+    pub vuf_iec_pct: f64,
+    /// PCC phase voltage magnitudes, pu.
+    pub v_pcc_pu: [f64; 3],
+    /// Lowest feeder phase-node voltage, pu.
+    pub v_min_pu: f64,
+    /// Where (bus.node).
+    pub v_min_node: String,
+    /// Highest feeder phase-node voltage, pu.
+    pub v_max_pu: f64,
+    /// Where (bus.node).
+    pub v_max_node: String,
+    /// Frequency, Hz.
+    pub f_hz: f64,
+    /// SOC at the step's end, %.
+    pub soc_pct: f64,
+}
+
+/// What an EMT window measured.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EmtRecord {
+    /// Simulated duration, s.
+    pub duration_s: f64,
+    /// Lowest frequency, Hz.
+    pub f_min_hz: f64,
+    /// Highest frequency, Hz.
+    pub f_max_hz: f64,
+    /// Largest PCC VUF (cycle-by-cycle phasors), %.
+    pub vuf_max_pct: f64,
+    /// Lowest PCC phase voltage (cycle RMS), pu.
+    pub v_pcc_min_pu: f64,
+    /// Highest PCC phase voltage (cycle RMS), pu.
+    pub v_pcc_max_pu: f64,
+    /// Largest per-phase BESS |S| (cycle phasors), kVA.
+    pub s_max_kva: f64,
+    /// What ran (model name).
+    pub model: String,
+}
+
+/// One dispatch interval of the closed loop.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IntervalRecord {
+    /// Interval index.
+    pub interval: usize,
+    /// Interval start (local ISO 8601).
+    pub time: String,
+    /// The dispatch.
+    pub dispatch: Dispatch,
+    /// The plant steps.
+    pub steps: Vec<StepRecord>,
+    /// The EMT window at the dispatch step, if one ran.
+    pub emt: Option<EmtRecord>,
+    /// What the scheduler was told.
+    pub measured: Measured,
+    /// Limits exceeded.
+    pub violations: Vec<Violation>,
+    /// The scheduler's state after the interval.
+    pub state: RealTimeState,
+    /// Wall time of the interval (dispatch, EMT, steps), s.
+    pub wall_s: f64,
+}
+
+/// An EMT window request at a dispatch step: the phasor plant solved at the operating
+/// point before the step, and the operating point after it.
+pub struct EmtRequest<'a> {
+    /// Interval index.
+    pub interval: usize,
+    /// Window start (local ISO 8601).
+    pub time: &'a str,
+    /// Window length, s.
+    pub duration_s: f64,
+    /// The plant, solved at the last step of the previous interval (the initial state).
+    pub plant: &'a PlanningPlant,
+    /// After the step: each feeder load's (index, W, var).
+    pub loads_after: Vec<(usize, f64, f64)>,
+    /// After the step: PV output, W.
+    pub pv_after_w: f64,
+}
+
+/// A transient simulation of the dispatch step (plugged into the closed loop).
+pub trait EmtWindow {
+    /// Simulates the window; `None` when this implementation runs no EMT.
+    fn run(&mut self, req: &EmtRequest<'_>) -> Result<Option<EmtRecord>, String>;
+}
+
+/// No EMT: the closed loop is phasor only (frequency at its set point).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct PhasorOnly;
+
+impl EmtWindow for PhasorOnly {
+    fn run(&mut self, _req: &EmtRequest<'_>) -> Result<Option<EmtRecord>, String> {
+        Ok(None)
+    }
+}
+
+/// Limits and steps of the closed loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VerifySettings {
+    /// Plant steps per dispatch interval.
+    pub steps_per_interval: usize,
+    /// Plant step, s.
+    pub step_s: f64,
+    /// EMT window, s (0 = none).
+    pub emt_window_s: f64,
+    /// VUF limit, %.
+    pub vuf_limit_pct: f64,
+    /// Node voltage range, pu.
+    pub v_range_pu: (f64, f64),
+    /// Frequency band, Hz.
+    pub f_range_hz: (f64, f64),
+    /// Frequency in the phasor steps (the secondary control's set point), Hz.
+    pub f_nominal_hz: f64,
+    /// SOC limits, %.
+    pub soc_range_pct: (f64, f64),
+    /// Per-phase rating, kVA.
+    pub s_phase_kva: f64,
+    /// Capacity, kWh.
+    pub e_kwh: f64,
+    /// Charging efficiency.
+    pub eta_charge: f64,
+    /// Discharging efficiency.
+    pub eta_discharge: f64,
+}
+
+impl VerifySettings {
+    /// The settings of a scenario.
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let e = &s.ems;
+        let b = &s.bess;
+        Self {
+            steps_per_interval: (e.interval_s / e.plant_step_s).round() as usize,
+            step_s: e.plant_step_s,
+            emt_window_s: e.emt_window_s,
+            vuf_limit_pct: e.vuf_limit_pct,
+            v_range_pu: (e.v_min_pu, e.v_max_pu),
+            f_range_hz: (e.f_min_hz, e.f_max_hz),
+            f_nominal_hz: b.f_setpoint_hz,
+            soc_range_pct: (b.soc_min_pct, b.soc_max_pct),
+            s_phase_kva: b.rating_kva / 3.0,
+            e_kwh: b.energy_kwh,
+            eta_charge: b.charge_efficiency,
+            eta_discharge: b.discharge_efficiency,
+        }
+    }
+}
+
+/// The actual inputs of one plant step.
+#[derive(Debug, Clone)]
+struct StepInput {
+    time: String,
+    multipliers: Vec<f64>,
+    /// Per group: demand (all phases), kW.
+    group_kw: Vec<f64>,
+    pv_avail_kw: f64,
+}
+
+/// The closed loop of a day (module doc).
+pub struct ClosedLoop {
+    rt: RealTime,
+    plant: PlanningPlant,
+    v0: Vec<Complex64>,
+    settings: VerifySettings,
+    actual: Vec<Actual>,
+    steps: Vec<StepInput>,
+    times: Vec<String>,
+    emt: Box<dyn EmtWindow>,
+}
+
+impl std::fmt::Debug for ClosedLoop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ClosedLoop")
+            .field("intervals", &self.actual.len())
+            .field("next", &self.rt.state().next_interval)
+            .finish()
+    }
+}
+
+fn multipliers(demand: &[GroupDemand], nominal: &[[f64; 3]], t: usize) -> Vec<f64> {
+    demand
+        .iter()
+        .zip(nominal)
+        .map(|(d, n)| {
+            let tot: f64 = n.iter().sum();
+            if tot > 0.0 {
+                d.p_kw[t].iter().sum::<f64>() / tot
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+fn read(path: &Path, kind: ProfileKind, s: &Scenario, dt: f64) -> Result<Resampled, VerifyError> {
+    let p = profile::read_profile(path, kind).map_err(Box::new)?;
+    let w = day_ahead::window_for(s, &p).map_err(Box::new)?;
+    Ok(p.resample(&w, dt).map_err(Box::new)?)
+}
+
+fn iso(t: chrono::NaiveDateTime) -> String {
+    t.format("%Y-%m-%dT%H:%M:%S").to_string()
+}
+
+impl ClosedLoop {
+    /// The closed loop of the day planned in `da` on the scenario's plant, driven by the
+    /// actual load and PV profiles (per unit, on their own date's window).
+    pub fn new(
+        s: &Scenario,
+        da: DayAhead,
+        actual_load: &Path,
+        actual_pv: &Path,
+        emt: Box<dyn EmtWindow>,
+    ) -> Result<Self, VerifyError> {
+        let settings = VerifySettings::from_scenario(s);
+        let feeder = crate::limits::islanded_feeder(s)
+            .map_err(|e| Box::new(DayAheadError::from(Box::new(e))))?;
+        let groups = day_ahead::groups_for(s, &feeder);
+        let nominal_g = groups::nominal_per_phase(&feeder, &groups).map_err(Box::new)?;
+        let nominal: Vec<[f64; 3]> = nominal_g.iter().map(|g| g.p_kw).collect();
+        let dt = s.ems.interval_s;
+        let load_i = read(actual_load, ProfileKind::LoadPerUnit, s, dt)?;
+        let pv_i = read(actual_pv, ProfileKind::PvPerUnit, s, dt)?;
+        let load_s = read(actual_load, ProfileKind::LoadPerUnit, s, settings.step_s)?;
+        let pv_s = read(actual_pv, ProfileKind::PvPerUnit, s, settings.step_s)?;
+        let n = da.problem.intervals();
+        if load_i.len() != n || pv_i.len() != n {
+            return Err(VerifyError::Input(format!(
+                "the day-ahead plan has {n} intervals, the actual load {} ({}) and PV {} ({})",
+                load_i.len(),
+                load_i.file.display(),
+                pv_i.len(),
+                pv_i.file.display()
+            )));
+        }
+        let ns = settings.steps_per_interval;
+        if load_s.len() < n * ns || pv_s.len() < n * ns {
+            return Err(VerifyError::Input(format!(
+                "{} steps of {} s needed, the actual profiles give {} and {}",
+                n * ns,
+                settings.step_s,
+                load_s.len(),
+                pv_s.len()
+            )));
+        }
+        let pv_kva = s.pv.as_ref().map_or(0.0, |p| p.kva);
+        let d_i = groups::demand_from_profile(&nominal_g, &load_i).map_err(Box::new)?;
+        let pv_avail_i = pv_i.pv_available_kw(pv_kva).unwrap_or_else(|| vec![0.0; n]);
+        let actual: Vec<Actual> = (0..n)
+            .map(|t| Actual {
+                p_kw: d_i.iter().map(|g| g.p_kw[t]).collect(),
+                q_kvar: d_i.iter().map(|g| g.q_kvar[t]).collect(),
+                multipliers: multipliers(&d_i, &nominal, t),
+                pv_avail_kw: pv_avail_i[t],
+            })
+            .collect();
+        let d_s = groups::demand_from_profile(&nominal_g, &load_s).map_err(Box::new)?;
+        let pv_avail_s = pv_s
+            .pv_available_kw(pv_kva)
+            .unwrap_or_else(|| vec![0.0; pv_s.len()]);
+        let steps: Vec<StepInput> = (0..n * ns)
+            .map(|j| StepInput {
+                time: iso(load_s.interval_start(j)),
+                multipliers: multipliers(&d_s, &nominal, j),
+                group_kw: d_s.iter().map(|g| g.p_kw[j].iter().sum()).collect(),
+                pv_avail_kw: pv_avail_s[j],
+            })
+            .collect();
+        let times = (0..n).map(|t| iso(load_i.interval_start(t))).collect();
+        let mut plant = PlanningPlant::new(s, &feeder, &groups).map_err(Box::new)?;
+        plant.pf.solve().map_err(|e| VerifyError::Plant {
+            interval: 0,
+            time: String::new(),
+            message: e.to_string(),
+        })?;
+        let v0 = plant.pf.voltages().to_vec();
+        let rt = RealTime::new(s, &feeder, &groups, da).map_err(Box::new)?;
+        Ok(Self {
+            rt,
+            plant,
+            v0,
+            settings,
+            actual,
+            steps,
+            times,
+            emt,
+        })
+    }
+
+    /// Intervals in the window.
+    pub fn intervals(&self) -> usize {
+        self.actual.len()
+    }
+
+    /// The next interval to run.
+    pub fn next_interval(&self) -> usize {
+        self.rt.state().next_interval
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &VerifySettings {
+        &self.settings
+    }
+
+    /// The scheduler.
+    pub fn real_time(&self) -> &RealTime {
+        &self.rt
+    }
+
+    /// Interval start times (local ISO 8601).
+    pub fn times(&self) -> &[String] {
+        &self.times
+    }
+
+    /// Continues from the state saved after an interval.
+    pub fn restore(&mut self, state: RealTimeState) {
+        self.rt.restore(state);
+    }
+
+    /// Applies an operating point to the plant's loads and PV (no solve).
+    fn apply(&mut self, m: &[f64], shed: &[f64], pv_kw: f64) {
+        for (g, mem) in self.plant.members.iter().enumerate() {
+            let f = m[g] * (1.0 - shed[g]);
+            for &(i, p, q) in mem {
+                self.plant.pf.set_load_power(i, p * f, q * f);
+            }
+        }
+        if let Some(pv) = self.plant.handles.pv {
+            self.plant
+                .pf
+                .set_inverter_power(pv, Complex64::new(pv_kw * 1e3, 0.0));
+        }
+    }
+
+    /// Runs the next interval: dispatch, EMT window, plant steps, checks.
+    pub fn run_interval(&mut self) -> Result<IntervalRecord, VerifyError> {
+        let wall = Instant::now();
+        let t = self.rt.state().next_interval;
+        let n = self.intervals();
+        if t >= n {
+            return Err(VerifyError::Input(format!(
+                "the day is done ({n} intervals)"
+            )));
+        }
+        let ns = self.settings.steps_per_interval;
+        let time = self.times[t].clone();
+        let soc0_kwh = self.rt.state().soc_kwh;
+        // The operating point in force before the dispatch step.
+        let prev_shed: Vec<f64> = self.rt.state().holds.iter().map(|h| h.level).collect();
+        let prev_setpoint = self.rt.state().pv_setpoint_kw;
+        let d = self
+            .rt
+            .dispatch(&self.actual[t])
+            .map_err(|e| VerifyError::RealTime(Box::new(e)))?;
+        let mut violations = Vec::new();
+        // EMT window at the dispatch step, from the previous operating point.
+        let emt = if self.settings.emt_window_s > 0.0 {
+            self.run_emt(t, &time, &d, &prev_shed, prev_setpoint)?
+        } else {
+            None
+        };
+        if let Some(e) = &emt {
+            self.check_emt(t, &time, e, &mut violations);
+        }
+        // Plant steps.
+        self.plant.pf.set_voltages(&self.v0);
+        let dt_h = self.settings.step_s / 3600.0;
+        let mut e_kwh = soc0_kwh;
+        let mut steps = Vec::with_capacity(ns);
+        let (mut soc_lo, mut soc_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for j in 0..ns {
+            let inp = self.steps[t * ns + j].clone();
+            let pv_kw = inp.pv_avail_kw.min(d.pv_setpoint_kw).max(0.0);
+            let st = self
+                .plant
+                .solve(t, &inp.multipliers, &d.shed_fraction, pv_kw)
+                .map_err(|e| VerifyError::Plant {
+                    interval: t,
+                    time: inp.time.clone(),
+                    message: e.to_string(),
+                })?;
+            let pcc = bess::measure(&self.plant.pf, &self.plant.handles).map_err(|e| {
+                VerifyError::Plant {
+                    interval: t,
+                    time: inp.time.clone(),
+                    message: e.to_string(),
+                }
+            })?;
+            let (lo, hi) = node_extremes(&self.plant);
+            let p_tot: f64 = st.p_kw.iter().sum();
+            e_kwh += dt_h
+                * (self.settings.eta_charge * (-p_tot).max(0.0)
+                    - p_tot.max(0.0) / self.settings.eta_discharge);
+            let soc_pct = 100.0 * e_kwh / self.settings.e_kwh;
+            soc_lo = soc_lo.min(soc_pct);
+            soc_hi = soc_hi.max(soc_pct);
+            let vbase = pcc.v_seq.positive.norm() / pcc.v1_pu;
+            let rec = StepRecord {
+                time: inp.time.clone(),
+                demand_kw: inp.group_kw.iter().sum(),
+                served_kw: inp
+                    .group_kw
+                    .iter()
+                    .zip(&d.shed_fraction)
+                    .map(|(kw, x)| kw * (1.0 - x))
+                    .sum(),
+                pv_avail_kw: inp.pv_avail_kw,
+                pv_kw,
+                p_kw: st.p_kw,
+                q_kvar: st.q_kvar,
+                s_max_kva: (0..3)
+                    .map(|k| st.p_kw[k].hypot(st.q_kvar[k]))
+                    .fold(0.0, f64::max),
+                puf: st.puf,
+                vuf_pct: st.vuf_pct,
+                vuf_iec_pct: pcc.vuf_iec * 100.0,
+                v_pcc_pu: pcc.v_pcc_v.map(|v| v.norm() / vbase),
+                v_min_pu: lo.1,
+                v_min_node: lo.0,
+                v_max_pu: hi.1,
+                v_max_node: hi.0,
+                f_hz: self.settings.f_nominal_hz,
+                soc_pct,
+            };
+            self.check_step(t, &rec, &mut violations);
+            steps.push(rec);
+        }
+        let mean = |f: &dyn Fn(&StepRecord) -> f64| -> f64 {
+            steps.iter().map(f).sum::<f64>() / steps.len() as f64
+        };
+        let last = steps.last().expect("at least one step");
+        let mut vuf_max = steps.iter().map(|s| s.vuf_pct).fold(0.0, f64::max);
+        let mut s_max = steps.iter().map(|s| s.s_max_kva).fold(0.0, f64::max);
+        if let Some(e) = &emt {
+            vuf_max = vuf_max.max(e.vuf_max_pct);
+            s_max = s_max.max(e.s_max_kva);
+        }
+        let measured = Measured {
+            soc_kwh: e_kwh,
+            p_mean_kw: [0, 1, 2].map(|k| mean(&|s| s.p_kw[k])),
+            q_mean_kvar: [0, 1, 2].map(|k| mean(&|s| s.q_kvar[k])),
+            p_last_kw: last.p_kw,
+            vuf_max_pct: vuf_max,
+            s_max_kva: s_max,
+            soc_min_pct: soc_lo,
+            soc_max_pct: soc_hi,
+        };
+        self.rt.observe(&measured);
+        Ok(IntervalRecord {
+            interval: t,
+            time,
+            dispatch: d,
+            steps,
+            emt,
+            measured,
+            violations,
+            state: self.rt.state().clone(),
+            wall_s: wall.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn run_emt(
+        &mut self,
+        t: usize,
+        time: &str,
+        d: &Dispatch,
+        prev_shed: &[f64],
+        prev_setpoint_kw: Option<f64>,
+    ) -> Result<Option<EmtRecord>, VerifyError> {
+        let ns = self.settings.steps_per_interval;
+        // The operating point before the step: the previous interval's last step with
+        // its dispatch (the first interval starts from its own first step, undispatched).
+        let j_prev = (t * ns).saturating_sub(1);
+        let sp = prev_setpoint_kw.unwrap_or(f64::INFINITY);
+        let (shed_prev, pv_prev) = (
+            prev_shed.to_vec(),
+            self.steps[j_prev].pv_avail_kw.min(sp).max(0.0),
+        );
+        let m_prev = self.steps[j_prev].multipliers.clone();
+        self.plant.pf.set_voltages(&self.v0);
+        self.apply(&m_prev, &shed_prev, pv_prev);
+        self.plant.pf.solve().map_err(|e| VerifyError::Emt {
+            interval: t,
+            time: time.to_string(),
+            message: e.to_string(),
+        })?;
+        let inp = &self.steps[t * ns];
+        let loads_after = self
+            .plant
+            .members
+            .iter()
+            .enumerate()
+            .flat_map(|(g, mem)| {
+                let f = inp.multipliers[g] * (1.0 - d.shed_fraction[g]);
+                mem.iter().map(move |&(i, p, q)| (i, p * f, q * f))
+            })
+            .collect();
+        let req = EmtRequest {
+            interval: t,
+            time,
+            duration_s: self.settings.emt_window_s,
+            plant: &self.plant,
+            loads_after,
+            pv_after_w: inp.pv_avail_kw.min(d.pv_setpoint_kw).max(0.0) * 1e3,
+        };
+        self.emt.run(&req).map_err(|message| VerifyError::Emt {
+            interval: t,
+            time: time.to_string(),
+            message,
+        })
+    }
+
+    fn check_step(&self, t: usize, r: &StepRecord, out: &mut Vec<Violation>) {
+        let s = &self.settings;
+        let mut v = |kind, value: f64, limit: f64, unit: &str, cause: String| {
+            out.push(Violation {
+                time: r.time.clone(),
+                interval: t,
+                kind,
+                value,
+                limit,
+                unit: unit.into(),
+                cause,
+            })
+        };
+        if r.vuf_pct > s.vuf_limit_pct {
+            v(
+                ViolationKind::Vuf,
+                r.vuf_pct,
+                s.vuf_limit_pct,
+                "%",
+                format!(
+                    "PCC VUF at PUF {:.3}, BESS P {:.0}/{:.0}/{:.0} kW, Q {:.0}/{:.0}/{:.0} kvar",
+                    r.puf, r.p_kw[0], r.p_kw[1], r.p_kw[2], r.q_kvar[0], r.q_kvar[1], r.q_kvar[2]
+                ),
+            );
+        }
+        if r.v_min_pu < s.v_range_pu.0 {
+            v(
+                ViolationKind::Voltage,
+                r.v_min_pu,
+                s.v_range_pu.0,
+                "pu",
+                format!("node {} below range", r.v_min_node),
+            );
+        }
+        if r.v_max_pu > s.v_range_pu.1 {
+            v(
+                ViolationKind::Voltage,
+                r.v_max_pu,
+                s.v_range_pu.1,
+                "pu",
+                format!("node {} above range", r.v_max_node),
+            );
+        }
+        if r.s_max_kva > s.s_phase_kva {
+            let k = (0..3)
+                .max_by(|&a, &b| {
+                    r.p_kw[a]
+                        .hypot(r.q_kvar[a])
+                        .total_cmp(&r.p_kw[b].hypot(r.q_kvar[b]))
+                })
+                .unwrap_or(0);
+            v(
+                ViolationKind::Loading,
+                r.s_max_kva,
+                s.s_phase_kva,
+                "kVA",
+                format!(
+                    "BESS phase {} at {:.0} kW, {:.0} kvar",
+                    ['a', 'b', 'c'][k],
+                    r.p_kw[k],
+                    r.q_kvar[k]
+                ),
+            );
+        }
+        if r.soc_pct < s.soc_range_pct.0 {
+            v(
+                ViolationKind::Soc,
+                r.soc_pct,
+                s.soc_range_pct.0,
+                "%",
+                "SOC below its minimum".into(),
+            );
+        }
+        if r.soc_pct > s.soc_range_pct.1 {
+            v(
+                ViolationKind::Soc,
+                r.soc_pct,
+                s.soc_range_pct.1,
+                "%",
+                "SOC above its maximum".into(),
+            );
+        }
+        if r.f_hz < s.f_range_hz.0 || r.f_hz > s.f_range_hz.1 {
+            let lim = if r.f_hz < s.f_range_hz.0 {
+                s.f_range_hz.0
+            } else {
+                s.f_range_hz.1
+            };
+            v(
+                ViolationKind::Frequency,
+                r.f_hz,
+                lim,
+                "Hz",
+                "phasor step".into(),
+            );
+        }
+    }
+
+    fn check_emt(&self, t: usize, time: &str, e: &EmtRecord, out: &mut Vec<Violation>) {
+        let s = &self.settings;
+        let mut v = |kind, value: f64, limit: f64, unit: &str, what: &str| {
+            out.push(Violation {
+                time: time.to_string(),
+                interval: t,
+                kind,
+                value,
+                limit,
+                unit: unit.into(),
+                cause: format!("EMT window ({}, {} s): {what}", e.model, e.duration_s),
+            })
+        };
+        if e.f_min_hz < s.f_range_hz.0 {
+            v(
+                ViolationKind::Frequency,
+                e.f_min_hz,
+                s.f_range_hz.0,
+                "Hz",
+                "frequency dip",
+            );
+        }
+        if e.f_max_hz > s.f_range_hz.1 {
+            v(
+                ViolationKind::Frequency,
+                e.f_max_hz,
+                s.f_range_hz.1,
+                "Hz",
+                "frequency rise",
+            );
+        }
+        if e.vuf_max_pct > s.vuf_limit_pct {
+            v(
+                ViolationKind::Vuf,
+                e.vuf_max_pct,
+                s.vuf_limit_pct,
+                "%",
+                "transient PCC VUF",
+            );
+        }
+        if e.v_pcc_min_pu < s.v_range_pu.0 {
+            v(
+                ViolationKind::Voltage,
+                e.v_pcc_min_pu,
+                s.v_range_pu.0,
+                "pu",
+                "PCC voltage dip",
+            );
+        }
+        if e.v_pcc_max_pu > s.v_range_pu.1 {
+            v(
+                ViolationKind::Voltage,
+                e.v_pcc_max_pu,
+                s.v_range_pu.1,
+                "pu",
+                "PCC overvoltage",
+            );
+        }
+        if e.s_max_kva > s.s_phase_kva {
+            v(
+                ViolationKind::Loading,
+                e.s_max_kva,
+                s.s_phase_kva,
+                "kVA",
+                "BESS phase overload",
+            );
+        }
+    }
+}
+
+/// Lowest and highest feeder phase-node voltage (bus.node, pu), the plant's own buses
+/// (BESS, grounding transformer) excluded.
+fn node_extremes(p: &PlanningPlant) -> ((String, f64), (String, f64)) {
+    let mut lo = (String::new(), f64::INFINITY);
+    let mut hi = (String::new(), f64::NEG_INFINITY);
+    let mut lo_i = None;
+    let mut hi_i = None;
+    for (i, (n, v)) in p.pf.nodes().iter().zip(p.pf.voltages()).enumerate() {
+        if n.node >= 1 && n.node <= 3 && !n.bus.starts_with("bess_") && !n.bus.starts_with("gt_") {
+            let pu = v.norm() / n.vbase_v;
+            if pu < lo.1 {
+                lo.1 = pu;
+                lo_i = Some(i);
+            }
+            if pu > hi.1 {
+                hi.1 = pu;
+                hi_i = Some(i);
+            }
+        }
+    }
+    let name = |i: Option<usize>| {
+        i.map(|i| {
+            let n = &p.pf.nodes()[i];
+            format!("{}.{}", n.bus, n.node)
+        })
+        .unwrap_or_default()
+    };
+    lo.0 = name(lo_i);
+    hi.0 = name(hi_i);
+    (lo, hi)
+}

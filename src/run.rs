@@ -1,0 +1,528 @@
+//! `gfems run`: the day-ahead plan, the closed-loop day with the real-time scheduler and
+//! the plant ([`ems::verify`]), and the report ([`ems::run_report`]).
+//!
+//! Every finished interval is appended to `journal.jsonl` in the output directory and
+//! flushed to disk (`fsync`) before the next starts, so Ctrl-C or a kill loses at most the
+//! interval in progress; `--resume` reads the journal (its first line fingerprints the
+//! scenario, the profiles' contents and the settings, and must match), restores the
+//! scheduler's state after the last finished interval and continues. Because every
+//! interval's results depend only on that state and the inputs, the resumed day ends with
+//! the same results as an uninterrupted run. The final files are written atomically.
+
+use crate::commands::write_atomic;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use ems::real_time::RealTimeState;
+use ems::run_report::{self, JournalHeader, SummaryInputs, Timing};
+use ems::scenario::{LimitModel, Scenario};
+use ems::verify::{ClosedLoop, EmtWindow, IntervalRecord, PhasorOnly};
+use std::collections::BTreeMap;
+use std::io::{BufRead, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The default scenario (IEEE 123, Y-Yg with grounding transformer, shipped profiles):
+/// `scenarios/default.toml` under the working directory, else in the source tree this
+/// binary was built from.
+fn default_scenario() -> PathBuf {
+    let local = PathBuf::from("scenarios/default.toml");
+    if local.is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/default.toml")
+}
+
+/// `gfems run` arguments.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Scenario file (TOML); default: scenarios/default.toml.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Forecast load profile (per unit) for the day-ahead plan and the later intervals
+    /// of each horizon; default: the scenario's `ems.load_profile`.
+    #[arg(long)]
+    forecast_load: Option<PathBuf>,
+    /// Actual load profile (per unit) the plant runs on; default: the scenario's
+    /// `ems.actual_load_profile`, else the forecast.
+    #[arg(long)]
+    actual_load: Option<PathBuf>,
+    /// Forecast PV profile (per unit); default: the scenario's `ems.pv_profile`.
+    #[arg(long)]
+    forecast_pv: Option<PathBuf>,
+    /// Actual PV profile (per unit); default: the scenario's `ems.actual_pv_profile`,
+    /// else the forecast.
+    #[arg(long)]
+    actual_pv: Option<PathBuf>,
+    /// Unbalance limit model (default: the scenario's).
+    #[arg(long, value_parser = ["puf", "sequence"])]
+    limit: Option<String>,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Continue the run whose journal is in the output directory.
+    #[arg(long)]
+    resume: bool,
+    /// Plant step, s (overrides `ems.plant_step_s`; must divide the dispatch interval).
+    #[arg(long)]
+    plant_step_s: Option<f64>,
+    /// EMT window at each dispatch step, s (overrides `ems.emt_window_s`; 0 = none).
+    #[arg(long)]
+    emt_window_s: Option<f64>,
+    /// Dispatch window `HH:MM-HH:MM` (overrides `ems.window_start`/`window_end`).
+    #[arg(long)]
+    window: Option<String>,
+    /// Stop after this many intervals of the day as if interrupted (the journal is
+    /// kept; `--resume` continues).
+    #[arg(long, hide = true)]
+    stop_after: Option<usize>,
+}
+
+/// Checked `run` arguments.
+#[derive(Debug)]
+pub struct RunConfig {
+    scenario: Scenario,
+    profiles: [PathBuf; 4],
+    limit: LimitModel,
+    out: PathBuf,
+    resume: bool,
+    stop_after: Option<usize>,
+}
+
+const ROLES: [&str; 4] = ["forecast_load", "actual_load", "forecast_pv", "actual_pv"];
+
+impl RunArgs {
+    /// Reads the scenario, applies the overrides and checks everything before work.
+    pub fn check(self) -> Result<RunConfig> {
+        let path = self.scenario.unwrap_or_else(default_scenario);
+        if !path.is_file() {
+            bail!("scenario file {} does not exist", path.display());
+        }
+        let mut s = Scenario::from_file(&path)?;
+        if let Some(v) = self.plant_step_s {
+            let n = s.ems.interval_s / v;
+            if !(v >= 1.0 && (n - n.round()).abs() < 1e-9 && n >= 1.0) {
+                bail!(
+                    "--plant-step-s must be at least 1 s and divide the dispatch interval ({} s), got {v}",
+                    s.ems.interval_s
+                );
+            }
+            s.ems.plant_step_s = v;
+        }
+        if let Some(v) = self.emt_window_s {
+            if !(0.0..=10.0).contains(&v) {
+                bail!("--emt-window-s must be within 0..10 s, got {v}");
+            }
+            s.ems.emt_window_s = v;
+        }
+        if let Some(w) = &self.window {
+            let (a, b) = w
+                .split_once('-')
+                .with_context(|| format!("--window {w}: expected HH:MM-HH:MM"))?;
+            let t = |x: &str| {
+                chrono_free_time(x).with_context(|| format!("--window {w}: `{x}` is not HH:MM"))
+            };
+            if t(a)? >= t(b)? {
+                bail!("--window {w}: the end must be after the start");
+            }
+            s.ems.window_start = a.to_string();
+            s.ems.window_end = b.to_string();
+        }
+        let (fl, fp) = ems::day_ahead::default_profiles(&s);
+        let fl = self.forecast_load.unwrap_or(fl);
+        let fp = self.forecast_pv.unwrap_or(fp);
+        let al = self
+            .actual_load
+            .or_else(|| s.ems.actual_load_profile.as_ref().map(|p| s.resolve(p)))
+            .unwrap_or_else(|| fl.clone());
+        let ap = self
+            .actual_pv
+            .or_else(|| s.ems.actual_pv_profile.as_ref().map(|p| s.resolve(p)))
+            .unwrap_or_else(|| fp.clone());
+        let profiles = [fl, al, fp, ap];
+        for (p, role) in profiles.iter().zip(ROLES) {
+            if !p.is_file() {
+                bail!("{role} profile {} does not exist", p.display());
+            }
+        }
+        let limit = match self.limit.as_deref() {
+            Some("sequence") => LimitModel::Sequence,
+            Some(_) => LimitModel::Puf,
+            None => s.ems.limit,
+        };
+        std::fs::create_dir_all(&self.out)
+            .with_context(|| format!("cannot create output directory {}", self.out.display()))?;
+        if self.resume && !self.out.join(JOURNAL).is_file() {
+            bail!(
+                "--resume: no journal {} to continue",
+                self.out.join(JOURNAL).display()
+            );
+        }
+        Ok(RunConfig {
+            scenario: s,
+            profiles,
+            limit,
+            out: self.out,
+            resume: self.resume,
+            stop_after: self.stop_after,
+        })
+    }
+}
+
+/// Minutes since midnight of `HH:MM`.
+fn chrono_free_time(x: &str) -> Option<u32> {
+    let (h, m) = x.split_once(':')?;
+    let (h, m): (u32, u32) = (h.parse().ok()?, m.parse().ok()?);
+    (h < 24 && m < 60 && x.len() == 5).then_some(h * 60 + m)
+}
+
+/// The journal's file name in the output directory.
+pub const JOURNAL: &str = "journal.jsonl";
+
+/// FNV-1a, 64 bit.
+fn fnv(h: &mut u64, bytes: &[u8]) {
+    for b in bytes {
+        *h ^= u64::from(*b);
+        *h = h.wrapping_mul(0x100_0000_01b3);
+    }
+}
+
+/// What the run's results depend on: the scenario (every value), the limit model and
+/// the profiles' contents.
+fn fingerprint(c: &RunConfig) -> Result<String> {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut s = c.scenario.clone();
+    s.origin = PathBuf::new();
+    fnv(
+        &mut h,
+        format!("{s:?}|{:?}|{}", c.limit, env!("CARGO_PKG_VERSION")).as_bytes(),
+    );
+    for p in &c.profiles {
+        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+        fnv(&mut h, &bytes);
+        fnv(&mut h, b"|");
+    }
+    Ok(format!("{h:016x}"))
+}
+
+/// Reads the journal: the records of the finished intervals, in order. A last line cut
+/// short by a kill is dropped (and cut from the file).
+fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecord>> {
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut lines = std::io::BufReader::new(f).lines();
+    let first = lines
+        .next()
+        .transpose()
+        .with_context(|| format!("reading {}", path.display()))?
+        .with_context(|| format!("{}: empty journal", path.display()))?;
+    let h = JournalHeader::from_line(&first)
+        .with_context(|| format!("{}:1: not a gfems run journal", path.display()))?;
+    if h != *header {
+        bail!(
+            "{}:1: the journal is of another run (fingerprint {} over {} intervals; this run: {} over {}): rerun without --resume",
+            path.display(),
+            h.fingerprint,
+            h.intervals,
+            header.fingerprint,
+            header.intervals
+        );
+    }
+    let mut records: Vec<IntervalRecord> = Vec::new();
+    let mut good_bytes = first.len() + 1;
+    let all: Vec<String> = lines
+        .collect::<std::io::Result<_>>()
+        .with_context(|| format!("reading {}", path.display()))?;
+    let n = all.len();
+    for (i, line) in all.into_iter().enumerate() {
+        match IntervalRecord::from_line(&line) {
+            Ok(r) => {
+                if r.interval != records.len() {
+                    bail!(
+                        "{}:{}: interval {} where {} was expected",
+                        path.display(),
+                        i + 2,
+                        r.interval,
+                        records.len()
+                    );
+                }
+                good_bytes += line.len() + 1;
+                records.push(r);
+            }
+            Err(e) if i + 1 == n => {
+                eprintln!(
+                    "gfems: {}:{}: dropping an interval cut short ({e})",
+                    path.display(),
+                    i + 2
+                );
+            }
+            Err(e) => bail!("{}:{}: {e}", path.display(), i + 2),
+        }
+    }
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    f.set_len(good_bytes as u64)
+        .with_context(|| format!("truncating {}", path.display()))?;
+    Ok(records)
+}
+
+/// Appends lines to the journal, each flushed and synced.
+struct Journal {
+    file: std::fs::File,
+    path: PathBuf,
+}
+
+impl Journal {
+    fn create(path: &Path, header: &JournalHeader) -> Result<Self> {
+        let mut j = Self {
+            file: std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?,
+            path: path.to_path_buf(),
+        };
+        j.append_line(&header.to_line())?;
+        Ok(j)
+    }
+
+    fn open(path: &Path) -> Result<Self> {
+        Ok(Self {
+            file: std::fs::OpenOptions::new()
+                .append(true)
+                .open(path)
+                .with_context(|| format!("opening {}", path.display()))?,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn append_line(&mut self, line: &str) -> Result<()> {
+        let mut text = String::with_capacity(line.len() + 1);
+        text.push_str(line);
+        text.push('\n');
+        self.file
+            .write_all(text.as_bytes())
+            .and_then(|_| self.file.flush())
+            .and_then(|_| self.file.sync_data())
+            .with_context(|| format!("appending to {}", self.path.display()))
+    }
+}
+
+/// A progress bar on stderr: redrawn in place on a terminal, a line per tenth otherwise.
+struct Progress {
+    total: usize,
+    tty: bool,
+    last_tenth: usize,
+    t0: Instant,
+}
+
+impl Progress {
+    fn new(total: usize) -> Self {
+        Self {
+            total,
+            tty: std::io::stderr().is_terminal(),
+            last_tenth: usize::MAX,
+            t0: Instant::now(),
+        }
+    }
+
+    fn update(&mut self, done: usize, r: &IntervalRecord, shed_kwh: f64, violations: usize) {
+        let frac = done as f64 / self.total.max(1) as f64;
+        let width = 30;
+        let filled = (frac * width as f64).round() as usize;
+        let text = format!(
+            "[{}{}] {done}/{} {} SOC {:.1} % shed {:.0} kWh violations {violations} ({:.1} s)",
+            "#".repeat(filled),
+            "-".repeat(width - filled),
+            self.total,
+            &r.time[11..16],
+            r.steps.last().map_or(f64::NAN, |s| s.soc_pct),
+            shed_kwh,
+            self.t0.elapsed().as_secs_f64()
+        );
+        if self.tty {
+            eprint!("\r{text}");
+            if done == self.total {
+                eprintln!();
+            }
+        } else {
+            let tenth = (frac * 10.0).floor() as usize;
+            if tenth != self.last_tenth {
+                self.last_tenth = tenth;
+                eprintln!("{text}");
+            }
+        }
+    }
+}
+
+/// The EMT window model for `gfems run` (none in this build: phasor only).
+fn emt_window(s: &Scenario) -> Box<dyn EmtWindow> {
+    if s.ems.emt_window_s > 0.0 {
+        eprintln!(
+            "gfems: warning: no EMT model of the BESS plant is wired into the closed loop in this build; the {} s windows at the dispatch steps are not run (phasor only, frequency at its set point)",
+            s.ems.emt_window_s
+        );
+    }
+    Box::new(PhasorOnly)
+}
+
+/// Runs `gfems run`.
+pub fn run(c: RunConfig) -> Result<()> {
+    let t0 = Instant::now();
+    let s = &c.scenario;
+    let [fl, al, fp, ap] = &c.profiles;
+    eprintln!(
+        "gfems: {} ({}), limit {:?}: forecast {} + {}, actual {} + {}",
+        s.name,
+        s.config_label(),
+        c.limit,
+        fl.display(),
+        fp.display(),
+        al.display(),
+        ap.display()
+    );
+    let da = ems::day_ahead::plan(s, fl, fp, Some(c.limit)).context("day-ahead planning")?;
+    let da_s = t0.elapsed().as_secs_f64();
+    let mut cl = ClosedLoop::new(s, da.clone(), al, ap, emt_window(s))
+        .context("setting up the closed loop")?;
+    let n = cl.intervals();
+    let header = JournalHeader {
+        journal: "gfems run".into(),
+        schema_version: 1,
+        fingerprint: fingerprint(&c)?,
+        intervals: n,
+    };
+    let jpath = c.out.join(JOURNAL);
+    let (mut records, mut journal) = if c.resume {
+        let r = read_journal(&jpath, &header)?;
+        eprintln!(
+            "gfems: resuming after {} of {n} intervals from {}",
+            r.len(),
+            jpath.display()
+        );
+        (r, Journal::open(&jpath)?)
+    } else {
+        (Vec::new(), Journal::create(&jpath, &header)?)
+    };
+    if let Some(last) = records.last() {
+        let st: RealTimeState = last.state.clone();
+        cl.restore(st);
+    }
+    let from_journal = records.len();
+    let mut progress = Progress::new(n);
+    let step_h = s.ems.plant_step_s / 3600.0;
+    let mut shed_kwh: f64 = run_report::energy(&records, s.ems.plant_step_s).shed_kwh;
+    let mut violations: usize = records.iter().map(|r| r.violations.len()).sum();
+    while cl.next_interval() < n {
+        if c.stop_after.is_some_and(|k| cl.next_interval() >= k) {
+            eprintln!(
+                "gfems: stopped after {} of {n} intervals as asked; the journal {} is kept, continue with --resume",
+                cl.next_interval(),
+                jpath.display()
+            );
+            return Ok(());
+        }
+        let r = cl
+            .run_interval()
+            .with_context(|| format!("closed loop, interval {}", cl.next_interval()))?;
+        journal.append_line(&r.to_line())?;
+        shed_kwh += r
+            .steps
+            .iter()
+            .map(|x| (x.demand_kw - x.served_kw) * step_h)
+            .sum::<f64>();
+        violations += r.violations.len();
+        progress.update(r.interval + 1, &r, shed_kwh, violations);
+        records.push(r);
+    }
+    let (updated, rebuilt, full) = cl.real_time().solver_counts();
+    let mut profiles = BTreeMap::new();
+    for (p, role) in c.profiles.iter().zip(ROLES) {
+        profiles.insert(role.to_string(), p.display().to_string());
+    }
+    let group_names = da.group_names.clone();
+    let timing = Timing {
+        day_ahead_s: da_s,
+        closed_loop_s: records.iter().map(|r| r.wall_s).sum(),
+        dispatch_s: records.iter().map(|r| r.dispatch.wall_s).sum(),
+        intervals_this_run: records.len() - from_journal,
+        solver_updated: updated,
+        solver_rebuilt: rebuilt,
+        solver_full: full,
+    };
+    let out = &c.out;
+    let e_kwh = s.bess.energy_kwh;
+    write_atomic(&out.join("plan.csv"), &ems::report::plan_csv(&da))?;
+    write_atomic(
+        &out.join("intervals.csv"),
+        &run_report::intervals_csv(&records, &group_names, e_kwh),
+    )?;
+    write_atomic(&out.join("steps.csv"), &run_report::steps_csv(&records))?;
+    write_atomic(
+        &out.join("violations.csv"),
+        &run_report::violations_csv(&records),
+    )?;
+    write_atomic(&out.join("fig6.svg"), &run_report::fig6_svg(&records, &da))?;
+    let inputs = SummaryInputs {
+        scenario: &s.name,
+        da: &da,
+        interval_s: s.ems.interval_s,
+        plant_step_s: s.ems.plant_step_s,
+        emt_window_s: s.ems.emt_window_s,
+        s_phase_kva: s.bess.rating_kva / 3.0,
+        profiles,
+        wall_s: t0.elapsed().as_secs_f64(),
+        timing,
+    };
+    let summary = run_report::summarize(&records, &inputs);
+    write_atomic(
+        &out.join("report.html"),
+        &run_report::report_html(&summary, &records, &da),
+    )?;
+    write_atomic(
+        &out.join("summary.json"),
+        &run_report::summary_json(&summary),
+    )?;
+    let by_kind: Vec<String> = summary
+        .violations_by_kind
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!(
+        "{} intervals ({} from the journal), limit {}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh (day-ahead plan: shed {:.0}, curtailed {:.0}); max VUF {:.2} %, max PUF {:.3}, V {:.4}..{:.4} pu, SOC {:.1} -> {:.1} %",
+        summary.intervals,
+        from_journal,
+        summary.limit,
+        summary
+            .puf_limit
+            .map(|p| format!(" (PUF <= {p:.3})"))
+            .unwrap_or_default(),
+        summary.served_kwh,
+        summary.shed_kwh,
+        summary.curtailed_kwh,
+        summary.day_ahead.shed_kwh,
+        summary.day_ahead.curtailed_kwh,
+        summary.max_vuf_pct,
+        summary.max_puf,
+        summary.v_min_pu,
+        summary.v_max_pu,
+        summary.soc_start_pct,
+        summary.soc_end_pct
+    );
+    println!(
+        "violations: {} ({}) in {} interval(s); see {}",
+        summary.violations,
+        by_kind.join(", "),
+        summary.violation_intervals,
+        out.join("violations.csv").display()
+    );
+    println!(
+        "wall {:.2} s (day-ahead {:.2} s, closed loop {:.2} s of which re-planning {:.2} s; solver: {} updated in place, {} rebuilt, {} full)",
+        summary.wall_s,
+        timing.day_ahead_s,
+        timing.closed_loop_s,
+        timing.dispatch_s,
+        updated,
+        rebuilt,
+        full
+    );
+    println!("wrote {}", out.display());
+    Ok(())
+}
