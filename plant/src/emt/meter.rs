@@ -12,7 +12,9 @@
 //! between two samples (at 50 us a cycle of 60 Hz is 333.3 steps), is handled by linear
 //! interpolation, so the window is exactly one cycle and a sinusoid at `f` is measured
 //! to the trapezoidal error `O((w h)^2)` (3e-5 at 60 Hz, 50 us) — no leakage of the
-//! positive sequence into the negative one.
+//! positive sequence into the negative one. The frequency (and with it the window) can
+//! follow the island's ([`CycleMeter::set_frequency`]): off-nominal, a fixed 60 Hz window
+//! would leak `~ df/(2 f)` of the positive sequence into the negative one.
 //!
 //! ```
 //! use plant::emt::meter::CycleMeter;
@@ -39,37 +41,45 @@ pub struct CycleMeter {
     cap: usize,
     /// Ring of sample times.
     t: Vec<f64>,
-    /// Ring of `x e^{-j w t}` per signal (`n` per sample).
-    y: Vec<Complex64>,
+    /// Ring of samples (`n` per sample).
+    x: Vec<f64>,
     head: usize,
     len: usize,
 }
 
 impl CycleMeter {
     /// A meter for `n` signals at fundamental `frequency_hz`, sampled about every
-    /// `dt` seconds (the buffer holds a cycle and a few samples more).
+    /// `dt` seconds (the buffer holds 1.1 cycles and a few samples more, so the
+    /// frequency can later be lowered by up to 10 %).
     pub fn new(n: usize, frequency_hz: f64, dt: f64) -> Self {
         let period = 1.0 / frequency_hz;
-        let cap = (period / dt).ceil() as usize + 4;
+        let cap = (1.1 * period / dt).ceil() as usize + 4;
         Self {
             n,
             w: 2.0 * PI * frequency_hz,
             period,
             cap,
             t: vec![0.0; cap],
-            y: vec![Complex64::new(0.0, 0.0); cap * n],
+            x: vec![0.0; cap * n],
             head: 0,
             len: 0,
         }
     }
 
+    /// Sets the fundamental frequency (and so the window length) of the following
+    /// queries, e.g. to the island's frequency; within 10 % of the frequency given to
+    /// [`CycleMeter::new`].
+    pub fn set_frequency(&mut self, frequency_hz: f64) {
+        self.w = 2.0 * PI * frequency_hz;
+        self.period = 1.0 / frequency_hz;
+    }
+
     /// Adds the samples `x` (one per signal) at time `t` (increasing).
     pub fn push(&mut self, t: f64, x: &[f64]) {
-        let rot = Complex64::from_polar(1.0, -self.w * t);
         let k = self.head;
         self.t[k] = t;
         for (j, &xj) in x.iter().take(self.n).enumerate() {
-            self.y[k * self.n + j] = rot * xj;
+            self.x[k * self.n + j] = xj;
         }
         self.head = (self.head + 1) % self.cap;
         self.len = (self.len + 1).min(self.cap);
@@ -89,38 +99,55 @@ impl CycleMeter {
         }
     }
 
-    /// RMS fundamental phasor of signal `j` over the last cycle; `None` before a whole
-    /// cycle has been seen.
-    pub fn phasor(&self, j: usize) -> Option<Complex64> {
-        if !self.ready() || j >= self.n {
-            return None;
+    /// RMS fundamental phasors of all signals over the last cycle, written into `out`
+    /// (`n` of them); false (and `out` untouched) before a whole cycle has been seen.
+    pub fn phasors(&self, out: &mut [Complex64]) -> bool {
+        if !self.ready() || out.len() < self.n {
+            return false;
         }
+        let n = self.n;
         let t_end = self.t[self.at(0)];
         let t_start = t_end - self.period;
-        let mut acc = Complex64::new(0.0, 0.0);
+        let acc = &mut out[..n];
+        acc.iter_mut().for_each(|a| *a = Complex64::new(0.0, 0.0));
+        let rot = |t: f64| Complex64::from_polar(1.0, -self.w * t);
         let mut back = 0;
+        let mut r1 = rot(t_end);
         loop {
             let (k1, k0) = (self.at(back), self.at(back + 1));
             let (t1, t0) = (self.t[k1], self.t[k0]);
-            let (y1, y0) = (self.y[k1 * self.n + j], self.y[k0 * self.n + j]);
+            let r0 = rot(t0);
             if t0 <= t_start {
                 let f = (t_start - t0) / (t1 - t0);
-                let ys = y0 + (y1 - y0) * f;
-                acc += (ys + y1) * (0.5 * (t1 - t_start));
+                for j in 0..n {
+                    let (y1, y0) = (r1 * self.x[k1 * n + j], r0 * self.x[k0 * n + j]);
+                    let ys = y0 + (y1 - y0) * f;
+                    acc[j] += (ys + y1) * (0.5 * (t1 - t_start));
+                }
                 break;
             }
-            acc += (y0 + y1) * (0.5 * (t1 - t0));
+            for j in 0..n {
+                let (y1, y0) = (r1 * self.x[k1 * n + j], r0 * self.x[k0 * n + j]);
+                acc[j] += (y0 + y1) * (0.5 * (t1 - t0));
+            }
+            r1 = r0;
             back += 1;
         }
-        Some(acc * (SQRT_2 / self.period))
+        let g = SQRT_2 / self.period;
+        acc.iter_mut().for_each(|a| *a *= g);
+        true
+    }
+
+    /// RMS fundamental phasor of signal `j` over the last cycle; `None` before a whole
+    /// cycle has been seen.
+    pub fn phasor(&self, j: usize) -> Option<Complex64> {
+        let mut out = vec![Complex64::new(0.0, 0.0); self.n];
+        (j < self.n && self.phasors(&mut out)).then(|| out[j])
     }
 
     /// Sequence components of signals 0, 1, 2 (phases a, b, c), RMS.
     pub fn sequence(&self) -> Option<Sequence> {
-        Some(fortescue([
-            self.phasor(0)?,
-            self.phasor(1)?,
-            self.phasor(2)?,
-        ]))
+        let mut out = vec![Complex64::new(0.0, 0.0); self.n.max(3)];
+        (self.n >= 3 && self.phasors(&mut out)).then(|| fortescue([out[0], out[1], out[2]]))
     }
 }

@@ -61,7 +61,9 @@
 //! - [`bess`]: the grid-forming BESS (averaged inverter, LC filter, droop, secondary and
 //!   the alpha-beta PR or dual dq PI inner loops) and the EMT plant built from the same
 //!   network as the phasor model;
-//! - [`meter`]: sliding-cycle phasors and sequence quantities of simulated waveforms.
+//! - [`meter`]: sliding-cycle phasors and sequence quantities of simulated waveforms;
+//! - [`load_step`]: the paper's control-comparison test (Fig. 4): operating points by
+//!   BESS phase currents, the step at the PCC, recording and metrics.
 //!
 //! # Cost per step
 //!
@@ -92,6 +94,7 @@ pub mod control;
 pub mod elements;
 pub mod grid_following;
 pub mod inverter;
+pub mod load_step;
 pub mod loads;
 pub mod meter;
 pub mod port;
