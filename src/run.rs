@@ -352,15 +352,14 @@ impl Progress {
     }
 }
 
-/// The EMT window model for `gfems run` (none in this build: phasor only).
+/// The EMT window model for `gfems run`: the plant crate's grid-forming BESS EMT model
+/// when `ems.emt_window_s` > 0, else none (phasor only).
 fn emt_window(s: &Scenario) -> Box<dyn EmtWindow> {
     if s.ems.emt_window_s > 0.0 {
-        eprintln!(
-            "gfems: warning: no EMT model of the BESS plant is wired into the closed loop in this build; the {} s windows at the dispatch steps are not run (phasor only, frequency at its set point)",
-            s.ems.emt_window_s
-        );
+        Box::new(ems::emt_window::BessEmtWindow::new(s))
+    } else {
+        Box::new(PhasorOnly)
     }
-    Box::new(PhasorOnly)
 }
 
 /// Runs `gfems run`.

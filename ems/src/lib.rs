@@ -10,6 +10,7 @@
 //! - [`limits`]: PUF-VUF curves, power-unbalance limit tables and the sequence model;
 //! - [`real_time`]: the receding-horizon re-plan at every dispatch interval;
 //! - [`verify`]: the closed loop over the day with the plant, and its violations;
+//! - [`emt_window`]: EMT windows at the dispatch steps on the BESS EMT model;
 //! - [`report`]: plan files (CSV, JSON, SVG);
 //! - [`run_report`]: the closed-loop day's files (CSV, JSON, SVG, HTML);
 //! - [`svg`]: the charts of the reports.
@@ -18,6 +19,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod day_ahead;
+pub mod emt_window;
 pub mod groups;
 pub mod limits;
 pub mod problem;

@@ -174,7 +174,8 @@ pub struct Bess {
     pub soc_min_pct: f64,
     /// Highest SOC, % of capacity.
     pub soc_max_pct: f64,
-    /// SOC at the start of the window, %.
+    /// SOC at the start of the window, % (0..=100; may lie outside the SOC bounds, which
+    /// hold from the first interval's end).
     pub soc_initial_pct: f64,
     /// Requirement at the end of the window.
     pub terminal: TerminalSoc,
@@ -896,13 +897,12 @@ impl DispatchProblem {
                 format!("need 0 <= {} < {} <= 100", b.soc_min_pct, b.soc_max_pct),
             ));
         }
-        if !(b.soc_min_pct..=b.soc_max_pct).contains(&b.soc_initial_pct) {
+        // A measured initial SOC may lie outside the bounds (they hold from the first
+        // interval's end on), not outside the battery.
+        if !(0.0..=100.0).contains(&b.soc_initial_pct) {
             return Err(invalid(
                 "bess.soc_initial_pct",
-                format!(
-                    "{} outside {}..={}",
-                    b.soc_initial_pct, b.soc_min_pct, b.soc_max_pct
-                ),
+                format!("{} outside 0..=100", b.soc_initial_pct),
             ));
         }
         if let TerminalSoc::AtLeast { soc_pct } | TerminalSoc::Exactly { soc_pct } = b.terminal {

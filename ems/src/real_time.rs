@@ -29,8 +29,10 @@
 //! 3. *Margins*: when the plant measured a VUF above the limit in an interval, the
 //!    unbalance limit of all following plans (the PUF limit, or the cone's bound) is
 //!    scaled by `limit / measured` (with 1 % to spare); likewise the rating when a
-//!    phase's |S| exceeded S/3, and the SOC bounds move inwards by a measured overshoot.
-//!    Margins only tighten.
+//!    phase's |S| exceeded S/3 (by what the plan did not foresee), and the SOC bounds
+//!    move inwards by an overshoot the plan did not foresee. The unbalance and rating
+//!    margins relax by [`MARGIN_RELAX`] after each interval within the limit; the SOC
+//!    margin stays.
 //!
 //! Discrete block groups keep a minimum on and off time: after a change of level the level
 //! is held (through [`DispatchProblem::shed_fixed`]) for `ems.block_min_off_s` when more
@@ -59,6 +61,11 @@ use std::time::Instant;
 /// The plan's BESS powers and the plant model's agree within this fraction of the
 /// per-phase rating before the coupling of the present interval stops.
 pub const COUPLING_TOL: f64 = 0.005;
+
+/// After an interval within a limit, its margin relaxes by this fraction towards none
+/// (a margin learnt from a one-off excursion fades within about an hour at 5-minute
+/// intervals; a systematic error keeps re-setting it).
+pub const MARGIN_RELAX: f64 = 0.1;
 
 /// Errors of the real-time scheduler; each names the interval and its start time.
 #[derive(Debug, thiserror::Error)]
@@ -286,7 +293,7 @@ pub struct RealTime {
     limit: LimitModel,
     times: Vec<String>,
     /// Model prediction (without bias) of the dispatched interval, for [`RealTime::observe`].
-    pending: Option<(usize, [f64; 3], [f64; 3], f64)>,
+    pending: Option<(usize, [f64; 3], [f64; 3], [f64; 2])>,
 }
 
 impl RealTime {
@@ -414,13 +421,17 @@ impl RealTime {
             .map(|i| [0, 1, 2].map(|k| da.q_feeder(i, k) + st.q_bias_kvar[k]))
             .collect();
         // Battery: measured SOC, margins, rating scale.
+        // (A measured SOC outside the bounds is brought back within them by the end of
+        // the first interval, or the plan says by how much it cannot be.)
         let b = &mut pr.bess;
         let soc0 = 100.0 * st.soc_kwh / b.e_kwh;
         let lo = b.soc_min_pct + st.soc_margin_pct[0];
         let hi = b.soc_max_pct - st.soc_margin_pct[1];
-        b.soc_min_pct = lo.min(soc0).max(0.0);
-        b.soc_max_pct = hi.max(soc0).min(100.0);
-        b.soc_initial_pct = soc0.clamp(b.soc_min_pct, b.soc_max_pct);
+        if lo < hi {
+            b.soc_min_pct = lo;
+            b.soc_max_pct = hi;
+        }
+        b.soc_initial_pct = soc0.clamp(0.0, 100.0);
         b.s_kva = da.bess.s_kva * st.rating_scale;
         b.terminal = if end == n {
             match da.bess.terminal {
@@ -599,19 +610,37 @@ impl RealTime {
             }
         }
         let curtail = plan.curtail_kw[0];
+        let pv_used = actual.pv_avail_kw - curtail;
+        let pv_rating_kw = self
+            .model
+            .handles
+            .pv
+            .map(|i| self.model.pf.network().inverters[i].rating_va / 1e3)
+            .unwrap_or(0.0);
+        // PV set point: what the plan uses when it curtails; otherwise as much more as
+        // the BESS can absorb on its most loaded phase within its (scaled) rating, so
+        // that PV rising inside the interval cannot overload the BESS.
         let pv_setpoint_kw = if curtail > 1e-6 {
-            (actual.pv_avail_kw - curtail).max(0.0)
+            pv_used.max(0.0)
         } else {
-            self.model
-                .handles
-                .pv
-                .map(|i| self.model.pf.network().inverters[i].rating_va / 1e3)
-                .unwrap_or(0.0)
-                .max(actual.pv_avail_kw)
+            let s3 = self.da.problem.bess.phase_rating_kva() * self.state.rating_scale;
+            let headroom = (0..3)
+                .map(|k| {
+                    let q = plan.q_kvar[0][k];
+                    plan.p_kw[0][k] + (s3 * s3 - q * q).max(0.0).sqrt()
+                })
+                .fold(f64::INFINITY, f64::min)
+                .max(0.0);
+            (pv_used + 3.0 * headroom).min(pv_rating_kw.max(pv_used))
         };
         self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
         let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
-        self.pending = Some((t, model_st.p_kw, model_st.q_kvar, plan.soc_pct[1]));
+        self.pending = Some((
+            t,
+            model_st.p_kw,
+            model_st.q_kvar,
+            [plan.soc_pct[0], plan.soc_pct[1]],
+        ));
         Ok(Dispatch {
             interval: t,
             shed_fraction,
@@ -640,9 +669,10 @@ impl RealTime {
     pub fn observe(&mut self, m: &Measured) {
         let g = self.settings.bias_gain;
         let st = &mut self.state;
-        let mut plan_soc_end = 100.0 * m.soc_kwh / self.da.problem.bess.e_kwh;
-        if let Some((_, p, q, soc_end)) = self.pending.take() {
-            plan_soc_end = soc_end;
+        let m_end = 100.0 * m.soc_kwh / self.da.problem.bess.e_kwh;
+        let mut plan_soc = [m_end; 2];
+        if let Some((_, p, q, soc)) = self.pending.take() {
+            plan_soc = soc;
             for k in 0..3 {
                 let ep = m.p_mean_kw[k] - p[k];
                 let eq = m.q_mean_kvar[k] - q[k];
@@ -653,6 +683,8 @@ impl RealTime {
         let lim = self.settings.vuf_limit_pct;
         if m.vuf_max_pct > lim {
             st.unbalance_scale *= 0.99 * lim / m.vuf_max_pct;
+        } else {
+            st.unbalance_scale += MARGIN_RELAX * (1.0 - st.unbalance_scale);
         }
         // Rating: the plant exceeded S/3 by what the plan (at its scaled rating) did not
         // foresee; the next plans keep that much (plus 0.1 %) below S/3.
@@ -663,17 +695,19 @@ impl RealTime {
                 .rating_scale
                 .min(1.0 - unforeseen / s_phase - 1e-3)
                 .max(0.5);
+        } else {
+            st.rating_scale += MARGIN_RELAX * (1.0 - st.rating_scale);
         }
         let b = &self.da.problem.bess;
         // SOC: outside its limits by more than the plan foresaw (plan's end SOC minus
         // the plant's); the next plans keep that far inside.
-        let m_end = 100.0 * m.soc_kwh / b.e_kwh;
-        let unforeseen = plan_soc_end - m_end;
-        if m.soc_min_pct < b.soc_min_pct && unforeseen > 0.0 {
-            st.soc_margin_pct[0] = st.soc_margin_pct[0].max(unforeseen + 1e-3);
+        // The plan's SOC runs linearly from the start to its end within the interval.
+        let (p_lo, p_hi) = (plan_soc[0].min(plan_soc[1]), plan_soc[0].max(plan_soc[1]));
+        if m.soc_min_pct < b.soc_min_pct && p_lo > m.soc_min_pct {
+            st.soc_margin_pct[0] = st.soc_margin_pct[0].max(p_lo - m.soc_min_pct + 1e-3);
         }
-        if m.soc_max_pct > b.soc_max_pct && unforeseen < 0.0 {
-            st.soc_margin_pct[1] = st.soc_margin_pct[1].max(-unforeseen + 1e-3);
+        if m.soc_max_pct > b.soc_max_pct && m.soc_max_pct > p_hi {
+            st.soc_margin_pct[1] = st.soc_margin_pct[1].max(m.soc_max_pct - p_hi + 1e-3);
         }
         st.soc_kwh = m.soc_kwh;
         st.last_p_kw = Some(m.p_last_kw);

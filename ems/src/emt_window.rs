@@ -1,0 +1,163 @@
+//! The EMT window of the closed loop ([`crate::verify::EmtWindow`]) on the plant crate's
+//! grid-forming BESS model ([`plant::emt::bess::BessEmtPlant`]).
+//!
+//! At a dispatch step the EMT plant is built from the phasor plant solved at the
+//! operating point before the step (so it starts in steady state), the loads and the PV
+//! are stepped to the operating point after it (shed groups' loads off, the new load
+//! level, the PV set point), and the window is simulated at the EMT step (50 us, the
+//! controls sampled at 100 us, the scenario's controller gains). Measured over the window
+//! after the first cycle, from sliding-cycle phasors ([`plant::emt::meter::CycleMeter`],
+//! a window of one nominal cycle): the droop frequency (extremes),
+//! the PCC VUF (paper definition), the PCC phase RMS voltages (pu of the PCC phase base)
+//! and the BESS per-phase |S| at the PCC.
+//!
+//! Loads the EMT model holds as impedances (constant-impedance loads) cannot be stepped;
+//! their number is reported in [`crate::verify::EmtRecord::model`].
+
+use crate::scenario::Scenario;
+use crate::verify::{EmtRecord, EmtRequest, EmtWindow};
+use num_complex::Complex64;
+use plant::emt::bess::{BessControl, BessEmtPlant, EmtPlantOptions};
+use plant::emt::meter::CycleMeter;
+use std::time::Instant;
+
+/// EMT windows on [`BessEmtPlant`].
+#[derive(Debug, Clone)]
+pub struct BessEmtWindow {
+    opts: EmtPlantOptions,
+    /// Windows run.
+    pub windows: usize,
+    /// Simulated time, s.
+    pub simulated_s: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+}
+
+impl BessEmtWindow {
+    /// EMT windows with the scenario's controller gains (pu on the BESS base).
+    pub fn new(s: &Scenario) -> Self {
+        let c = &s.bess.control;
+        let control = BessControl {
+            kpv: c.kpv,
+            krv: c.krv,
+            kpi: c.kpi,
+            kri: c.kri,
+            np: c.np,
+            nq: c.nq,
+            kp_f: c.kp_f,
+            ki_f: c.ki_f,
+            kp_v: c.kp_v,
+            ki_v: c.ki_v,
+            f0_hz: s.bess.f_setpoint_hz,
+            ..BessControl::default()
+        };
+        let mut opts = EmtPlantOptions {
+            control,
+            ..EmtPlantOptions::default()
+        };
+        opts.filter.lf_h = s.bess.lf_uh * 1e-6;
+        opts.filter.cf_f = s.bess.cf_uf * 1e-6;
+        opts.filter.v_dc_v = s.bess.dc_v;
+        Self {
+            opts,
+            windows: 0,
+            simulated_s: 0.0,
+            wall_s: 0.0,
+        }
+    }
+}
+
+impl EmtWindow for BessEmtWindow {
+    fn run(&mut self, req: &EmtRequest<'_>) -> Result<Option<EmtRecord>, String> {
+        let wall = Instant::now();
+        let pf = &req.plant.pf;
+        let h = &req.plant.handles;
+        let mut emt = BessEmtPlant::new(pf, h, &self.opts).map_err(|e| e.to_string())?;
+        let mut held = 0;
+        for &(i, p, q) in &req.loads_after {
+            if emt.set_load_power(i, p, q).is_err() {
+                held += 1;
+            }
+        }
+        if h.pv.is_some() {
+            emt.set_pv_power(Complex64::new(req.pv_after_w, 0.0))
+                .map_err(|e| e.to_string())?;
+        }
+        let vbase = pf
+            .node_index(&h.pcc_bus, 1)
+            .map(|k| pf.nodes()[k].vbase_v)
+            .ok_or_else(|| format!("PCC bus {} not in the solution", h.pcc_bus))?;
+        let f0 = self.opts.control.f0_hz;
+        let dt = emt.sim.dt();
+        let mut meter = CycleMeter::new(6, f0, dt);
+        let t0 = emt.sim.time();
+        let t_end = t0 + req.duration_s;
+        let mut ph = [Complex64::new(0.0, 0.0); 6];
+        let mut r = EmtRecord {
+            duration_s: req.duration_s,
+            f_min_hz: f64::INFINITY,
+            f_max_hz: f64::NEG_INFINITY,
+            vuf_max_pct: 0.0,
+            v_pcc_min_pu: f64::INFINITY,
+            v_pcc_max_pu: f64::NEG_INFINITY,
+            s_max_kva: 0.0,
+            model: String::new(),
+        };
+        // Phasors every tenth of a cycle are enough for extremes of cycle quantities.
+        let every = ((1.0 / f0) / dt / 10.0).round().max(1.0) as u64;
+        let mut k = 0u64;
+        while emt.sim.time() < t_end - 0.5 * dt {
+            emt.step().map_err(|e| e.to_string())?;
+            let v = emt.pcc_voltages();
+            let i = emt.bess_currents();
+            meter.push(emt.sim.time(), &[v[0], v[1], v[2], i[0], i[1], i[2]]);
+            k += 1;
+            let f = emt.bess().last_sample().omega / (2.0 * std::f64::consts::PI);
+            if f.is_finite() && f > 0.5 * f0 {
+                if emt.sim.time() - t0 >= 1.0 / f0 {
+                    r.f_min_hz = r.f_min_hz.min(f);
+                    r.f_max_hz = r.f_max_hz.max(f);
+                }
+            }
+            if k % every == 0 && meter.ready() {
+                for (j, x) in ph.iter_mut().enumerate() {
+                    *x = meter.phasor(j).unwrap_or_default();
+                }
+                let seq = plant::sequence::fortescue([ph[0], ph[1], ph[2]]);
+                if let Ok(vuf) = seq.vuf_paper() {
+                    r.vuf_max_pct = r.vuf_max_pct.max(100.0 * vuf);
+                }
+                for p in 0..3 {
+                    let vpu = ph[p].norm() / vbase;
+                    r.v_pcc_min_pu = r.v_pcc_min_pu.min(vpu);
+                    r.v_pcc_max_pu = r.v_pcc_max_pu.max(vpu);
+                    let s = (ph[p] * ph[3 + p].conj()).norm() / 1e3;
+                    r.s_max_kva = r.s_max_kva.max(s);
+                }
+            }
+        }
+        if !r.f_min_hz.is_finite() {
+            r.f_min_hz = f0;
+            r.f_max_hz = f0;
+        }
+        if !r.v_pcc_min_pu.is_finite() {
+            return Err(format!(
+                "the window of {} s is shorter than one cycle",
+                req.duration_s
+            ));
+        }
+        r.model = format!(
+            "BESS EMT, {} us step{}",
+            (dt * 1e6).round(),
+            if held > 0 {
+                format!(", {held} impedance load(s) held")
+            } else {
+                String::new()
+            }
+        );
+        self.windows += 1;
+        self.simulated_s += req.duration_s;
+        self.wall_s += wall.elapsed().as_secs_f64();
+        Ok(Some(r))
+    }
+}
