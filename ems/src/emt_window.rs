@@ -113,13 +113,11 @@ impl EmtWindow for BessEmtWindow {
             meter.push(emt.sim.time(), &[v[0], v[1], v[2], i[0], i[1], i[2]]);
             k += 1;
             let f = emt.bess().last_sample().omega / (2.0 * std::f64::consts::PI);
-            if f.is_finite() && f > 0.5 * f0 {
-                if emt.sim.time() - t0 >= 1.0 / f0 {
-                    r.f_min_hz = r.f_min_hz.min(f);
-                    r.f_max_hz = r.f_max_hz.max(f);
-                }
+            if f.is_finite() && f > 0.5 * f0 && emt.sim.time() - t0 >= 1.0 / f0 {
+                r.f_min_hz = r.f_min_hz.min(f);
+                r.f_max_hz = r.f_max_hz.max(f);
             }
-            if k % every == 0 && meter.ready() {
+            if k.is_multiple_of(every) && meter.ready() {
                 for (j, x) in ph.iter_mut().enumerate() {
                     *x = meter.phasor(j).unwrap_or_default();
                 }

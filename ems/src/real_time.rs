@@ -281,6 +281,15 @@ pub struct Dispatch {
     pub wall_s: f64,
 }
 
+/// The model's prediction of the dispatched interval: BESS P (kW) and Q (kvar) per phase
+/// without the bias, and the plan's SOC at its start and end (%).
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    p_kw: [f64; 3],
+    q_kvar: [f64; 3],
+    soc_pct: [f64; 2],
+}
+
 /// The real-time scheduler (module doc).
 #[derive(Debug)]
 pub struct RealTime {
@@ -293,7 +302,7 @@ pub struct RealTime {
     limit: LimitModel,
     times: Vec<String>,
     /// Model prediction (without bias) of the dispatched interval, for [`RealTime::observe`].
-    pending: Option<(usize, [f64; 3], [f64; 3], [f64; 2])>,
+    pending: Option<Pending>,
 }
 
 impl RealTime {
@@ -635,12 +644,11 @@ impl RealTime {
         };
         self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
         let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
-        self.pending = Some((
-            t,
-            model_st.p_kw,
-            model_st.q_kvar,
-            [plan.soc_pct[0], plan.soc_pct[1]],
-        ));
+        self.pending = Some(Pending {
+            p_kw: model_st.p_kw,
+            q_kvar: model_st.q_kvar,
+            soc_pct: [plan.soc_pct[0], plan.soc_pct[1]],
+        });
         Ok(Dispatch {
             interval: t,
             shed_fraction,
@@ -671,8 +679,13 @@ impl RealTime {
         let st = &mut self.state;
         let m_end = 100.0 * m.soc_kwh / self.da.problem.bess.e_kwh;
         let mut plan_soc = [m_end; 2];
-        if let Some((_, p, q, soc)) = self.pending.take() {
-            plan_soc = soc;
+        if let Some(Pending {
+            p_kw: p,
+            q_kvar: q,
+            soc_pct,
+        }) = self.pending.take()
+        {
+            plan_soc = soc_pct;
             for k in 0..3 {
                 let ep = m.p_mean_kw[k] - p[k];
                 let eq = m.q_mean_kvar[k] - q[k];
