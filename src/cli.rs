@@ -88,6 +88,9 @@ pub enum RawCommand {
     /// The day end to end: day-ahead plan, closed-loop day with the real-time scheduler
     /// and the plant, report (intervals.csv, summary.json, fig6.svg, report.html).
     Run(crate::run::RunArgs),
+    /// EMT simulation of an event (the paper's load step, Fig. 4): waveforms.csv,
+    /// metrics.json, waveforms.svg.
+    Simulate(crate::simulate::SimulateArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -137,6 +140,8 @@ pub enum Config {
     Plan(PlanConfig),
     /// `gfems run`.
     Run(crate::run::RunConfig),
+    /// `gfems simulate`.
+    Simulate(crate::simulate::SimulateConfig),
 }
 
 /// Checked `plan` arguments.
@@ -327,6 +332,7 @@ impl Config {
                 })
             }
             RawCommand::Run(a) => Config::Run(a.check()?),
+            RawCommand::Simulate(a) => Config::Simulate(a.check()?),
             RawCommand::Calibrate {
                 scenario,
                 puf,

@@ -21,6 +21,7 @@ pub fn run(config: Config) -> Result<()> {
         Config::Calibrate(c) => calibrate(&c),
         Config::Plan(c) => plan(&c),
         Config::Run(c) => crate::run::run(c),
+        Config::Simulate(c) => crate::simulate::run(c),
     }
 }
 

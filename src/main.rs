@@ -8,6 +8,7 @@
 mod cli;
 mod commands;
 mod run;
+mod simulate;
 
 use std::process::ExitCode;
 

@@ -99,8 +99,10 @@ use crate::unbalance::PlantCase;
 use num_complex::Complex64;
 use std::f64::consts::{PI, SQRT_2};
 
-/// Default quality factor of the dq scheme's 120 Hz notch filters.
-pub const DEFAULT_NOTCH_Q: f64 = 1.0;
+/// Default quality factor of the dq scheme's 120 Hz notch filters, `1/sqrt(2)` (the
+/// paper gives none; the dq scheme's settling depends on it: below about 0.45 the loops
+/// with the paper's gains lose damping fast, 0.3 is unstable).
+pub const DEFAULT_NOTCH_Q: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
 /// The inner voltage/current control scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

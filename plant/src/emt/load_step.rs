@@ -234,7 +234,7 @@ pub struct StepMetrics {
 
 /// Runs `emt` (already at its starting state) to `cfg.duration_s`, applying `step` at
 /// `cfg.t_step_s`; records every `cfg.decimate`-th step and computes the metrics.
-/// `progress` is called about every 5 % of the run with the simulated time.
+/// `progress` is called about every 10 % of the run with the simulated time.
 pub fn run(
     emt: &mut BessEmtPlant,
     step: &LoadStep,
@@ -257,7 +257,7 @@ pub fn run(
     let s0 = emt.sim.steps();
     let wall = Instant::now();
     let mut next_report = t_start;
-    let report_every = 0.05 * (cfg.duration_s - t_start);
+    let report_every = 0.1 * (cfg.duration_s - t_start);
     let mut k = 0usize;
     while emt.sim.time() < cfg.duration_s - 0.5 * dt {
         if !stepped && emt.sim.time() >= cfg.t_step_s - 0.5 * dt {

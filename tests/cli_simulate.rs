@@ -1,0 +1,117 @@
+//! End-to-end test of `gfems simulate --event load-step` (the paper's Fig. 4 test), short
+//! run on the lumped PCC network with both inner-loop schemes, and the argument checks.
+
+use std::path::Path;
+use std::process::Command;
+
+fn gfems() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_gfems"))
+}
+
+fn scenario(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
+}
+
+#[test]
+fn simulate_load_step_writes_waveforms_metrics_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = gfems()
+        .args(["simulate", "--event", "load-step", "--control", "both"])
+        .args(["--network", "pcc", "--duration", "0.5", "--step-at", "0.25"])
+        .arg("--scenario")
+        .arg(scenario("ieee123-yyg-gt.toml"))
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(dir.path().join("waveforms.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "control");
+    for col in [
+        "t_s",
+        "va_v",
+        "ia_a",
+        "va_rms_pu",
+        "v1_pu",
+        "v2_pu",
+        "v0_pu",
+        "vuf_pct",
+    ] {
+        assert!(header.contains(&col), "missing column {col}");
+    }
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    for scheme in ["srf", "rrf"] {
+        let n = rows.iter().filter(|r| r[0] == scheme).count();
+        // 0.5 s at 500 us, less the first cycle the sliding meter needs.
+        assert!((960..=1000).contains(&n), "{scheme}: {n} rows");
+    }
+    for r in &rows {
+        assert_eq!(r.len(), header.len());
+        assert!(r[1..].iter().all(|x| x.parse::<f64>().unwrap().is_finite()));
+    }
+    let v1 = header.iter().position(|&c| c == "v1_pu").unwrap();
+    let last: f64 = rows.last().unwrap()[v1].parse().unwrap();
+    assert!((last - 1.0).abs() < 0.02, "V1 at the end {last} pu");
+
+    let json = std::fs::read_to_string(dir.path().join("metrics.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["event"], "load-step");
+    assert_eq!(v["network"], "pcc");
+    for scheme in ["srf", "rrf"] {
+        let m = &v[scheme];
+        for key in [
+            "v2_overshoot_pct",
+            "v2_settling_ms",
+            "vpcc_rms_max_pu",
+            "vpcc_settling_ms",
+            "wall_s",
+            "realtime_factor",
+        ] {
+            let x = m[key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{scheme}.{key}: {}", m[key]));
+            assert!(x.is_finite() && x >= 0.0, "{scheme}.{key} = {x}");
+        }
+        assert_eq!(m["steps"].as_u64().unwrap(), 10_000);
+        // The steady state after the step is the phasor solution's.
+        let fin = m["final_v1_v2_v0_pu_vuf_pct"].as_array().unwrap();
+        let ph = &v["phasor_after"];
+        let dv2 = (fin[1].as_f64().unwrap() - ph["v2_pu"].as_f64().unwrap()).abs();
+        assert!(dv2 < 5e-4, "{scheme}: V2 {dv2} pu from the phasor");
+        assert!(m["vpcc_rms_max_pu"].as_f64().unwrap() > 1.0);
+    }
+    let svg = std::fs::read_to_string(dir.path().join("waveforms.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    assert!(svg.contains("alpha-beta PR") && svg.contains("dual dq PI"));
+    assert_eq!(svg.matches("<polyline").count(), 2 * (3 + 2));
+}
+
+#[test]
+fn simulate_checks_its_arguments_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str]| {
+        gfems()
+            .arg("simulate")
+            .arg("--scenario")
+            .arg(scenario("ieee123-yyg-gt.toml"))
+            .arg("--out")
+            .arg(dir.path())
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&["--duration", "0.5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--duration"));
+    let o = run(&["--notch-q", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&["--record-every-us", "75"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&["--control", "pi"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
