@@ -43,7 +43,8 @@
 //! the last H intervals of the day, where it is rebuilt.
 //!
 //! Everything the next interval depends on is in [`RealTimeState`] (serde), and each
-//! dispatch starts the plant model from the same voltages, so a run restored from a saved
+//! dispatch starts the plant model from the same solved state (voltages, regulator taps),
+//! so a run restored from a saved
 //! state continues exactly as the uninterrupted run.
 
 use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant, PlantInterval};
@@ -53,7 +54,6 @@ use crate::problem::{
     SolveOptions, TerminalSoc,
 };
 use crate::scenario::{LimitModel, Scenario};
-use num_complex::Complex64;
 use plant::network::Network;
 use plant::unbalance;
 use std::time::Instant;
@@ -296,7 +296,9 @@ pub struct RealTime {
     settings: RealTimeSettings,
     da: DayAhead,
     model: PlanningPlant,
-    v0: Vec<Complex64>,
+    /// The plant as solved at construction (voltages, regulator taps): every interval
+    /// starts from it, so that an interval depends on nothing the power flow carried.
+    model0: PlanningPlant,
     resolver: Resolver,
     state: RealTimeState,
     limit: LimitModel,
@@ -319,7 +321,7 @@ impl RealTime {
             interval: 0,
             message: e.to_string(),
         })?;
-        let v0 = model.pf.voltages().to_vec();
+        let model0 = model.clone();
         let b = &da.problem.bess;
         let state = RealTimeState {
             next_interval: 0,
@@ -349,7 +351,7 @@ impl RealTime {
             limit: da.limit,
             da,
             model,
-            v0,
+            model0,
             resolver: Resolver::new(SolveOptions::default()),
             state,
             times,
@@ -538,7 +540,7 @@ impl RealTime {
                 })?;
             let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[0]).collect();
             let pv_used = pr.pv_avail_kw[0] - plan.curtail_kw[0];
-            self.model.pf.set_voltages(&self.v0);
+            self.model.clone_from(&self.model0);
             let st = self
                 .model
                 .solve(t, &actual.multipliers, &shed, pv_used)

@@ -26,9 +26,11 @@
 //!    `ems.f_min_hz..ems.f_max_hz`);
 //! 6. the scheduler observes the measurement ([`crate::real_time::Measured`]).
 //!
-//! Each interval starts the plant's power flow from the same voltages, so an interval's
-//! results depend only on the dispatch state ([`crate::real_time::RealTimeState`]) and the
-//! profiles; [`ClosedLoop::restore`] continues a day exactly.
+//! Each interval starts the plant's power flow from its state solved before the day
+//! (voltages and regulator taps; the regulators then act at every step as OpenDSS's
+//! snapshot does), so an interval's results depend only on the dispatch state
+//! ([`crate::real_time::RealTimeState`]) and the profiles; [`ClosedLoop::restore`]
+//! continues a day exactly.
 
 use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant};
 use crate::groups::{self, GroupDemand, GroupError};
@@ -320,7 +322,9 @@ struct StepInput {
 pub struct ClosedLoop {
     rt: RealTime,
     plant: PlanningPlant,
-    v0: Vec<Complex64>,
+    /// The plant as solved at construction (voltages, regulator taps): every interval
+    /// starts from it, so that an interval depends on nothing the power flow carried.
+    plant0: PlanningPlant,
     settings: VerifySettings,
     actual: Vec<Actual>,
     steps: Vec<StepInput>,
@@ -433,12 +437,12 @@ impl ClosedLoop {
             time: String::new(),
             message: e.to_string(),
         })?;
-        let v0 = plant.pf.voltages().to_vec();
+        let plant0 = plant.clone();
         let rt = RealTime::new(s, &feeder, &groups, da).map_err(Box::new)?;
         Ok(Self {
             rt,
             plant,
-            v0,
+            plant0,
             settings,
             actual,
             steps,
@@ -523,7 +527,7 @@ impl ClosedLoop {
             self.check_emt(t, &time, e, &mut violations);
         }
         // Plant steps.
-        self.plant.pf.set_voltages(&self.v0);
+        self.plant.clone_from(&self.plant0);
         let dt_h = self.settings.step_s / 3600.0;
         let mut e_kwh = soc0_kwh;
         let mut steps = Vec::with_capacity(ns);
@@ -637,7 +641,7 @@ impl ClosedLoop {
             self.steps[j_prev].pv_avail_kw.min(sp).max(0.0),
         );
         let m_prev = self.steps[j_prev].multipliers.clone();
-        self.plant.pf.set_voltages(&self.v0);
+        self.plant.clone_from(&self.plant0);
         self.apply(&m_prev, &shed_prev, pv_prev);
         self.plant.pf.solve().map_err(|e| VerifyError::Emt {
             interval: t,
