@@ -18,7 +18,8 @@
 //! 1. *Plant coupling of the present interval*: the planned operating point of interval t
 //!    (actual demand, groups shed, PV used) is solved in the scheduler's plant model and
 //!    its per-phase losses and feeder vars are fed back, with the sequence cone
-//!    re-linearised there (`sequence` limit), until the plan's BESS powers agree with the
+//!    re-linearised there (`sequence` limit; every cone acts on the model's point, the
+//!    plan's powers less the bias), until the plan's BESS powers agree with the
 //!    model's within `COUPLING_TOL` of the phase rating (at most `ems.coupling_passes`
 //!    solves).
 //! 2. *Bias*: after the interval the plant's measured mean BESS P and Q per phase minus
@@ -26,13 +27,16 @@
 //!    the interval mean cannot see: the variation inside the interval, PV held under its
 //!    set point, the transients) updates a per-phase bias with gain `ems.bias_gain`; the
 //!    bias is added to the losses (vars) of every interval of the following horizons.
-//! 3. *Margins*: when the plant measured a VUF above the limit in an interval, the
+//! 3. *Margins*: the unbalance limit starts [`VUF_ALLOWANCE`] below the limit (the spread
+//!    of the steps around the interval mean); when the plant measured a VUF above the
+//!    limit in an interval, the
 //!    unbalance limit of all following plans (the PUF limit, or the cone's bound) is
 //!    scaled by `limit / measured` (with 1 % to spare); likewise the rating when a
 //!    phase's |S| exceeded S/3 (by what the plan did not foresee), and the SOC bounds
-//!    move inwards by an overshoot the plan did not foresee. The unbalance and rating
-//!    margins relax by [`MARGIN_RELAX`] after each interval within the limit; the SOC
-//!    margin stays.
+//!    move inwards by an overshoot the plan did not foresee. The unbalance and SOC
+//!    margins stay (the model's VUF error is systematic); the rating margin, set by PV
+//!    falling inside an interval, relaxes by [`MARGIN_RELAX`] after each interval within
+//!    the rating.
 //!
 //! Discrete block groups keep a minimum on and off time: after a change of level the level
 //! is held (through [`DispatchProblem::shed_fixed`]) for `ems.block_min_off_s` when more
@@ -62,9 +66,14 @@ use std::time::Instant;
 /// per-phase rating before the coupling of the present interval stops.
 pub const COUPLING_TOL: f64 = 0.005;
 
-/// After an interval within a limit, its margin relaxes by this fraction towards none
-/// (a margin learnt from a one-off excursion fades within about an hour at 5-minute
-/// intervals; a systematic error keeps re-setting it).
+/// The unbalance limit of every plan starts this fraction below the limit: the plan sees
+/// interval means, the plant's 1-minute steps scatter around them (on the IEEE 123 day the
+/// step VUF exceeds the interval-mean VUF by up to about 0.5 % of itself).
+pub const VUF_ALLOWANCE: f64 = 0.01;
+
+/// After an interval within the rating, the rating margin relaxes by this fraction
+/// towards none (a margin learnt from a one-off PV dip fades within about an hour at
+/// 5-minute intervals; a systematic error keeps re-setting it).
 pub const MARGIN_RELAX: f64 = 0.1;
 
 /// Errors of the real-time scheduler; each names the interval and its start time.
@@ -328,7 +337,7 @@ impl RealTime {
             soc_kwh: b.e_kwh * b.soc_initial_pct / 100.0,
             p_bias_kw: [0.0; 3],
             q_bias_kvar: [0.0; 3],
-            unbalance_scale: 1.0,
+            unbalance_scale: 1.0 - VUF_ALLOWANCE,
             rating_scale: 1.0,
             soc_margin_pct: [0.0; 2],
             last_p_kw: da.problem.initial_p_kw,
@@ -461,6 +470,7 @@ impl RealTime {
                 .map(|i| {
                     let mut c = da.sequence_at(i).expect("cones").clone();
                     c.bound *= st.unbalance_scale;
+                    shift_by_bias(&mut c, &st.p_bias_kw, &st.q_bias_kvar);
                     c
                 })
                 .collect();
@@ -582,10 +592,14 @@ impl RealTime {
             } else {
                 None
             };
-            // A cone linearised at the planned point that the plan violates needs one
+            // The model's operating point outside the cone linearised there needs one
             // more solve even when the powers agree.
-            let cone_ok = cone.as_ref().is_none_or(|c| {
-                cone_value(c, &plan.p_kw[0], &plan.q_kvar[0]) <= c.bound * (1.0 + 1e-3)
+            let cone_ok = cone
+                .as_ref()
+                .is_none_or(|c| cone_value(c, &st.p_kw, &st.q_kvar) <= c.bound * (1.0 + 1e-3));
+            let cone = cone.map(|mut c| {
+                shift_by_bias(&mut c, &self.state.p_bias_kw, &self.state.q_bias_kvar);
+                c
             });
             if (err <= COUPLING_TOL * s_phase && cone_ok) || solves >= self.settings.coupling_passes
             {
@@ -698,8 +712,6 @@ impl RealTime {
         let lim = self.settings.vuf_limit_pct;
         if m.vuf_max_pct > lim {
             st.unbalance_scale *= 0.99 * lim / m.vuf_max_pct;
-        } else {
-            st.unbalance_scale += MARGIN_RELAX * (1.0 - st.unbalance_scale);
         }
         // Rating: the plant exceeded S/3 by what the plan (at its scaled rating) did not
         // foresee; the next plans keep that much (plus 0.1 %) below S/3.
@@ -727,6 +739,23 @@ impl RealTime {
         st.soc_kwh = m.soc_kwh;
         st.last_p_kw = Some(m.p_last_kw);
         st.next_interval += 1;
+    }
+}
+
+/// A cone in terms of the model's operating point, moved to act on the plan's BESS
+/// powers, which carry the measured bias the model does not see: `u_model = u_plan -
+/// bias`.
+fn shift_by_bias(c: &mut SequenceCone, p_bias_kw: &[f64; 3], q_bias_kvar: &[f64; 3]) {
+    let b = [
+        p_bias_kw[0],
+        p_bias_kw[1],
+        p_bias_kw[2],
+        q_bias_kvar[0],
+        q_bias_kvar[1],
+        q_bias_kvar[2],
+    ];
+    for (row, off) in c.rows.iter().zip(c.offset.iter_mut()) {
+        *off -= row.iter().zip(&b).map(|(r, x)| r * x).sum::<f64>();
     }
 }
 
