@@ -6,7 +6,12 @@
 //! - `ieee123`: the IEEE 123 feeder as read from its OpenDSS files (loads at rated
 //!   impedance, regulators at their scripted taps);
 //! - `bess_pcc`: the averaged inverter with LC filter, alpha-beta PR voltage and current
-//!   loops at 100 us, Yg-yg transformer to 4.16 kV and a lumped unbalanced load.
+//!   loops at 100 us, Yg-yg transformer to 4.16 kV and a lumped unbalanced load;
+//! - `plant_pcc` and `plant_feeder`: the full EMT plant of [`plant::emt::bess`] (the
+//!   grid-forming BESS with droop, secondary and each inner-loop scheme, the output
+//!   transformer, magnetising shunt, zigzag grounding transformer, PV and loads lumped
+//!   at the PCC / the islanded IEEE 123 feeder), at the paper's operating point
+//!   (BESS currents (0.1, 0.6, 0.3) pu).
 //!
 //! Throughput is reported in steps (elements) per second; the real-time factor at 50 us
 //! is that divided by 20 000.
@@ -281,5 +286,73 @@ fn bench_ieee123(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_feeder30, bench_bess_pcc, bench_ieee123);
+fn plant_spec() -> plant::bess::BessPlantSpec {
+    let mut spec = plant::bess::BessPlantSpec::reference("149");
+    spec.transformer.zm0_pu = Complex64::new(0.0, 0.4105);
+    spec.grounding = Some(plant::bess::GroundingTransformer {
+        kind: plant::bess::GroundingKind::Zigzag,
+        rating_va: 3.772e6,
+        z0_pu: Complex64::new(0.0, 0.6185),
+    });
+    spec
+}
+
+fn bench_plant(c: &mut Criterion) {
+    use plant::emt::bess::{BessEmtPlant, EmtPlantOptions, InnerLoop};
+    use plant::emt::load_step::{realise_currents, PAPER_BEFORE_PU};
+    use plant::unbalance::PlantCase;
+    let spec = plant_spec();
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let mut feeder = plant::dss::read_file(&path).unwrap().network;
+    plant::bess::island(
+        &mut feeder,
+        &[
+            "Vsource.source".into(),
+            "Transformer.reg1a".into(),
+            "Line.sw1".into(),
+        ],
+    )
+    .unwrap();
+    let cases = [
+        ("plant_pcc", PlantCase::lumped(&spec, 60.0).unwrap()),
+        ("plant_feeder", PlantCase::feeder(&feeder, &spec).unwrap()),
+    ];
+    let mut g = c.benchmark_group("emt");
+    g.throughput(Throughput::Elements(STEPS));
+    for (name, mut case) in cases {
+        realise_currents(&mut case, PAPER_BEFORE_PU, 1.0).unwrap();
+        for scheme in InnerLoop::ALL {
+            let mut o = EmtPlantOptions::default();
+            o.control.scheme = scheme;
+            let mut emt = BessEmtPlant::from_case(&case, &o).unwrap();
+            let nodes = emt.sim.circuit().n_nodes();
+            let comps = emt.sim.circuit().n_components();
+            emt.run_until(0.02).unwrap();
+            g.bench_function(
+                format!(
+                    "{name} {} ({nodes} nodes, {comps} components) x{STEPS} steps",
+                    scheme.label()
+                ),
+                |b| {
+                    b.iter(|| {
+                        for _ in 0..STEPS {
+                            emt.step().unwrap();
+                        }
+                        black_box(emt.sim.voltage(1))
+                    })
+                },
+            );
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_feeder30,
+    bench_bess_pcc,
+    bench_ieee123,
+    bench_plant
+);
 criterion_main!(benches);

@@ -339,6 +339,15 @@ pub struct Lu<T> {
     scale: Vec<f64>,
     /// 1 / U(k,k), so that the backward substitution multiplies instead of divides.
     inv_diag: Vec<T>,
+    /// `(index, L value, U value)` per off-diagonal, in `Symbolic::idx` order (column k of
+    /// L and row k of U share their pattern): the substitutions read one array.
+    pack: Vec<(u32, T, T)>,
+    /// L by rows: `(column, value)` of row k in `lrow[lrow_ptr[k]..lrow_ptr[k+1]]`, and
+    /// where each value comes from in `pack` (the forward substitution gathers along a
+    /// row instead of scattering down a column: no store-to-load chains).
+    lrow_ptr: Vec<usize>,
+    lrow: Vec<(u32, T)>,
+    lrow_src: Vec<u32>,
 }
 
 impl<T: Scalar> Lu<T> {
@@ -350,7 +359,34 @@ impl<T: Scalar> Lu<T> {
             vals: vec![T::zero(); sym.n + 2 * sym.idx.len()],
             scale: vec![0.0; sym.n],
             inv_diag: vec![T::zero(); sym.n],
+            pack: sym.idx.iter().map(|&i| (i, T::zero(), T::zero())).collect(),
+            lrow_ptr: Vec::new(),
+            lrow: Vec::new(),
+            lrow_src: Vec::new(),
         };
+        // Transpose the pattern of L (column k holds rows idx[ptr[k]..ptr[k+1]]).
+        let n = sym.n;
+        let mut count = vec![0usize; n + 1];
+        for &i in &sym.idx {
+            count[i as usize + 1] += 1;
+        }
+        for k in 0..n {
+            count[k + 1] += count[k];
+        }
+        let mut fill = count.clone();
+        let m = sym.idx.len();
+        lu.lrow = vec![(0, T::zero()); m];
+        lu.lrow_src = vec![0; m];
+        for k in 0..n {
+            for p in sym.ptr[k]..sym.ptr[k + 1] {
+                let i = sym.idx[p] as usize;
+                let at = fill[i];
+                fill[i] += 1;
+                lu.lrow[at].0 = k as u32;
+                lu.lrow_src[at] = p as u32;
+            }
+        }
+        lu.lrow_ptr = count;
         lu.refactor_mapped(a, &map)?;
         Ok(lu)
     }
@@ -398,6 +434,13 @@ impl<T: Scalar> Lu<T> {
         for k in 0..n {
             self.inv_diag[k] = T::one() / self.vals[k];
         }
+        for (p, e) in self.pack.iter_mut().enumerate() {
+            e.1 = self.vals[n + m + p];
+            e.2 = self.vals[n + p];
+        }
+        for (e, &src) in self.lrow.iter_mut().zip(&self.lrow_src) {
+            e.1 = self.vals[n + m + src as usize];
+        }
         Ok(())
     }
 
@@ -412,28 +455,41 @@ impl<T: Scalar> Lu<T> {
     pub fn solve_with_work(&self, x: &mut [T], work: &mut [T]) {
         let sym = &*self.sym;
         let n = sym.n;
-        let m = sym.idx.len();
-        for k in 0..n {
-            work[k] = x[sym.perm[k]];
+        let work = &mut work[..n];
+        for (w, &p) in work.iter_mut().zip(&sym.perm) {
+            *w = x[p];
         }
-        let (upper, lower) = self.vals[n..].split_at(m);
+        let ptr = &sym.ptr[..n + 1];
+        let lptr = &self.lrow_ptr[..n + 1];
         for k in 0..n {
-            let yk = work[k];
-            let (s, e) = (sym.ptr[k], sym.ptr[k + 1]);
-            for (&i, &l) in sym.idx[s..e].iter().zip(&lower[s..e]) {
-                work[i as usize] -= l * yk;
+            let row = &self.lrow[lptr[k]..lptr[k + 1]];
+            let (mut a0, mut a1) = (work[k], T::zero());
+            let mut it = row.chunks_exact(2);
+            for pair in &mut it {
+                a0 -= pair[0].1 * work[pair[0].0 as usize];
+                a1 -= pair[1].1 * work[pair[1].0 as usize];
             }
+            for &(j, l) in it.remainder() {
+                a0 -= l * work[j as usize];
+            }
+            work[k] = a0 + a1;
         }
         for k in (0..n).rev() {
-            let (s, e) = (sym.ptr[k], sym.ptr[k + 1]);
-            let mut acc = work[k];
-            for (&j, &u) in sym.idx[s..e].iter().zip(&upper[s..e]) {
-                acc -= u * work[j as usize];
+            let col = &self.pack[ptr[k]..ptr[k + 1]];
+            // Two partial sums: the adds of a long row do not wait on each other.
+            let (mut a0, mut a1) = (work[k], T::zero());
+            let mut it = col.chunks_exact(2);
+            for pair in &mut it {
+                a0 -= pair[0].2 * work[pair[0].0 as usize];
+                a1 -= pair[1].2 * work[pair[1].0 as usize];
             }
-            work[k] = acc * self.inv_diag[k];
+            for &(j, _, u) in it.remainder() {
+                a0 -= u * work[j as usize];
+            }
+            work[k] = (a0 + a1) * self.inv_diag[k];
         }
-        for k in 0..n {
-            x[sym.perm[k]] = work[k];
+        for (w, &p) in work.iter().zip(&sym.perm) {
+            x[p] = *w;
         }
     }
 

@@ -508,3 +508,50 @@ fn exclude_leaves_out_only_the_named_element() {
     let sim = Simulation::new(c, DT).unwrap();
     assert!(sim.component::<TheveninSource>(map.vsources[0].1).is_some());
 }
+
+/// The line banks ([`plant::emt::bank`]) are the same circuit as a component per line
+/// and per bus shunt: IEEE 123 (loads at rated impedance) from the phasor solution, 400
+/// steps both ways, node voltages equal to rounding (1e-8 of the peak; the matrices sum
+/// the same entries in another order) and the same stored energy.
+#[test]
+fn line_banks_equal_separate_line_components() {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let mut net = plant::dss::read_file(&path).unwrap().network;
+    for l in &mut net.loads {
+        l.model = LoadModel::ConstantZ;
+    }
+    let mut pf = PowerFlow::new(&net).unwrap();
+    pf.solve().unwrap();
+    let solved = pf.network().clone();
+    let run = |no_banks: bool| {
+        let mut c = Circuit::new();
+        let opts = NetworkOptions {
+            no_banks,
+            ..NetworkOptions::default()
+        };
+        c.add_network(&solved, &opts).unwrap();
+        let n = c.n_components();
+        let mut sim = Simulation::new(c, DT).unwrap();
+        let v0 = sim.phasor_voltages(&pf);
+        sim.set_state_from_phasor(&v0, F).unwrap();
+        let mut trace = Vec::new();
+        for _ in 0..400 {
+            sim.step().unwrap();
+            trace.extend_from_slice(sim.voltages());
+        }
+        (n, trace, sim.stored_energy())
+    };
+    let (nb, banked, eb) = run(false);
+    let (ns, separate, es) = run(true);
+    let scale = separate.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let worst = banked
+        .iter()
+        .zip(&separate)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    println!("{nb} components banked, {ns} separate: worst difference {:.1e} of the peak, energy {eb:.6e} vs {es:.6e} J", worst / scale);
+    assert!(nb < ns / 4);
+    assert!(worst < 1e-8 * scale, "{worst}");
+    assert!((eb - es).abs() < 1e-9 * es.abs());
+}

@@ -93,7 +93,7 @@ use crate::bess::{names, BessHandles};
 use crate::impl_any;
 use crate::linalg::RMat;
 use crate::phasor::PowerFlow;
-use crate::sequence::{clarke, inverse_clarke, inverse_park, park};
+use crate::sequence::{clarke, inverse_clarke};
 use crate::sparse::Triplets;
 use crate::unbalance::PlantCase;
 use num_complex::Complex64;
@@ -470,14 +470,17 @@ impl GridFormingBess {
         let (p, q) = power_alpha_beta([vab[0], vab[1]], [ioab[0], ioab[1]]);
         let out = self.droop.step(p, q, self.corr.0, self.corr.1);
         let th = out.theta;
-        let vp = park([vab[0], vab[1]], th);
+        let (s_th, c_th) = th.sin_cos();
+        // Park at +theta and -theta with one sin_cos.
+        let pk = |x: [f64; 3]| [x[0] * c_th + x[1] * s_th, -x[0] * s_th + x[1] * c_th];
+        let nk = |x: [f64; 3]| [x[0] * c_th - x[1] * s_th, x[0] * s_th + x[1] * c_th];
+        let vp = pk(vab);
         let vpf = [self.nv_pos[0].step(vp[0]), self.nv_pos[1].step(vp[1])];
         let v1 = (vpf[0] * vpf[0] + vpf[1] * vpf[1]).sqrt();
         self.corr = self.secondary.step(out.omega, v1);
         let u = match &mut self.inner {
             Inner::Srf { prv, pri } => {
-                let (s, c) = th.sin_cos();
-                let vref = [out.v_amp * c, out.v_amp * s];
+                let vref = [out.v_amp * c_th, out.v_amp * s_th];
                 let ir = [prv[0].step(vref[0] - vab[0]), prv[1].step(vref[1] - vab[1])];
                 [pri[0].step(ir[0] - ilab[0]), pri[1].step(ir[1] - ilab[1])]
             }
@@ -487,9 +490,9 @@ impl GridFormingBess {
                 piv,
                 pii,
             } => {
-                let vn = park([vab[0], vab[1]], -th);
-                let ip = park([ilab[0], ilab[1]], th);
-                let inn = park([ilab[0], ilab[1]], -th);
+                let vn = nk(vab);
+                let ip = pk(ilab);
+                let inn = nk(ilab);
                 let vf = [vpf[0], vpf[1], nv_neg[0].step(vn[0]), nv_neg[1].step(vn[1])];
                 let ifl = [
                     ni[0].step(ip[0]),
@@ -503,9 +506,11 @@ impl GridFormingBess {
                     let ir = piv[j].step(vref[j] - vf[j]);
                     ud[j] = pii[j].step(ir - ifl[j]);
                 }
-                let a = inverse_park([ud[0], ud[1]], th);
-                let b = inverse_park([ud[2], ud[3]], -th);
-                [a[0] + b[0], a[1] + b[1]]
+                // park^-1(u+, theta) + park^-1(u-, -theta).
+                [
+                    ud[0] * c_th - ud[1] * s_th + ud[2] * c_th + ud[3] * s_th,
+                    ud[0] * s_th + ud[1] * c_th - ud[2] * s_th + ud[3] * c_th,
+                ]
             }
         };
         self.pending = inverse_clarke([u[0], u[1], 0.0]);
@@ -734,6 +739,7 @@ pub struct BessEmtPlant {
     /// PCC phase nodes.
     pub pcc: [usize; 3],
     meter: ComponentId,
+    meter_index: usize,
     pv: Option<ComponentId>,
     pcc_bus: String,
 }
@@ -805,6 +811,7 @@ impl BessEmtPlant {
             map,
             pcc,
             meter,
+            meter_index: meter_idx,
             pv,
             pcc_bus: handles.pcc_bus.clone(),
         })
@@ -827,11 +834,14 @@ impl BessEmtPlant {
 
     /// BESS phase currents into the PCC (the metering line's), A.
     pub fn bess_currents(&self) -> [f64; 3] {
-        let c = self
-            .sim
-            .component::<super::elements::PiLine>(self.meter)
-            .expect("the metering line")
-            .currents();
+        let c = match self.sim.component::<super::elements::PiLine>(self.meter) {
+            Some(l) => l.currents(),
+            None => self
+                .sim
+                .component::<super::bank::RlBank>(self.meter)
+                .and_then(|b| b.currents(self.meter_index))
+                .expect("the metering line"),
+        };
         [c[0], c[1], c[2]]
     }
 

@@ -10,7 +10,10 @@
 //!   line has shunt capacitance, otherwise the line carries no current and is left out);
 //!   the half shunt capacitances of all lines ending at a bus are summed into one
 //!   [`ShuntCapacitance`] per bus (the same circuit with fewer components) unless
-//!   [`NetworkOptions::per_line_shunts`];
+//!   [`NetworkOptions::per_line_shunts`]. Unless [`NetworkOptions::no_banks`], the series
+//!   R-L of every closed line of up to three conductors goes into one [`RlBank`] and the
+//!   shunts into one [`CBank`] (the same equations; one pass per step over contiguous
+//!   arrays instead of a component per line); [`NetworkMap::lines`] then names the bank;
 //! - `Transformer`: [`Transformer`] (taps as they stand: regulators at fixed taps);
 //! - `Load`: constant-impedance loads (model 2) an [`ImpedanceLoad`] at rated voltage;
 //!   constant-power and constant-current loads (models 1 and 5) controlled current
@@ -34,6 +37,7 @@
 //! assert!(map.lines.is_empty());
 //! ```
 
+use super::bank::{CBank, RlBank};
 use super::elements::{
     IdealVoltageSource, ImpedanceLoad, PiLine, ShuntCapacitance, ShuntCapacitor, TheveninSource,
     Waveform,
@@ -79,6 +83,8 @@ pub struct NetworkOptions {
     /// half-sections of all lines at a bus into one shunt per bus (the default; the same
     /// circuit, fewer components).
     pub per_line_shunts: bool,
+    /// Keep every line (and line shunt) a component of its own instead of the banks.
+    pub no_banks: bool,
 }
 
 /// Which component each network element became: (index in the network's list, id).
@@ -102,7 +108,7 @@ pub struct NetworkMap {
     /// controlled loads with this id too.
     pub power_loads: Option<ComponentId>,
     /// The per-bus sums of the lines' half shunt capacitances (unless
-    /// [`NetworkOptions::per_line_shunts`]).
+    /// [`NetworkOptions::per_line_shunts`]), or the one [`CBank`] holding them.
     pub line_shunts: Vec<ComponentId>,
 }
 
@@ -192,6 +198,9 @@ impl Circuit {
             map.transformers.push((i, self.add(tr)));
         }
         let mut shunts: HashMap<String, ShuntEntries> = HashMap::new();
+        let mut rl_bank = RlBank::new("LineBank");
+        let mut c_bank = CBank::new("LineShuntBank");
+        let mut banked_lines = Vec::new();
         for (i, ln) in net
             .lines
             .iter()
@@ -219,8 +228,21 @@ impl Circuit {
                 }
             }
             let lump = !opts.per_line_shunts && ln.closed[0] && ln.closed[1] && has_c;
-            let pl = PiLine::from_line_with(ln, &ends[0], &ends[1], !lump)?;
-            map.lines.push((i, self.add(pl)));
+            let banked = !opts.no_banks && ln.closed[0] && ln.closed[1] && ln.phases <= 3;
+            if banked {
+                let (r, l) = PiLine::series_rl(ln)?;
+                rl_bank.push(i, &name, &ends[0], &ends[1], &r, &l)?;
+                banked_lines.push(i);
+                if has_c && !lump {
+                    let half = PiLine::half_shunt(ln);
+                    for end in &ends {
+                        c_bank.push(&name, end, &half)?;
+                    }
+                }
+            } else {
+                let pl = PiLine::from_line_with(ln, &ends[0], &ends[1], !lump)?;
+                map.lines.push((i, self.add(pl)));
+            }
             if lump {
                 let half = PiLine::half_shunt(ln);
                 for (end, term) in ends.iter().zip([&ln.bus1, &ln.bus2]) {
@@ -254,9 +276,22 @@ impl Circuit {
                     c.set(i, j, c.get(i, j) + v);
                 }
             }
+            let sname = format!("LineShunts.{bus}");
+            if !opts.no_banks && nodes.len() <= 3 {
+                c_bank.push(&sname, &nodes, &c)?;
+                continue;
+            }
             let g = vec![GROUND; nodes.len()];
-            let sc = ShuntCapacitance::new(&format!("LineShunts.{bus}"), &nodes, &g, &c)?;
+            let sc = ShuntCapacitance::new(&sname, &nodes, &g, &c)?;
             map.line_shunts.push(self.add(sc));
+        }
+        if !rl_bank.is_empty() {
+            let id = self.add(rl_bank);
+            map.lines.extend(banked_lines.into_iter().map(|i| (i, id)));
+            map.lines.sort_by_key(|e| e.0);
+        }
+        if !c_bank.is_empty() {
+            map.line_shunts.push(self.add(c_bank));
         }
         let mut bank = PowerLoads::new("PowerLoads", f, opts.power_loads)?;
         let mut in_bank = Vec::new();

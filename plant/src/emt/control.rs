@@ -117,6 +117,18 @@ impl Biquad {
     }
 }
 
+/// `(cos x, sin x)` for small `|x|` (<= 0.1) by their Taylor polynomials to `x^6` and
+/// `x^7` (error below `2e-10` at 0.1, `5e-12` at 0.04 — one 60 Hz control sample of
+/// 100 us): for advancing a rotor between samples without `sin_cos`.
+#[inline(always)]
+pub fn small_cos_sin(x: f64) -> (f64, f64) {
+    let x2 = x * x;
+    (
+        1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 / 720.0)),
+        x * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 / 5040.0))),
+    )
+}
+
 /// Steady-state parts `(X, f_hz)` of a real signal `sum Re(X e^{j 2 pi f t})`.
 pub type SignalParts = [(Complex64, f64); 2];
 

@@ -477,6 +477,23 @@ impl PiLine {
         Self::new(&name, bus1, bus2, &r, &l, &c)
     }
 
+    /// Series R (ohm) and L (H) matrices of a [`network::Line`]: `R = r l`,
+    /// `L = x l / (2 pi f_x)`.
+    pub fn series_rl(line: &network::Line) -> Result<(RMat, RMat), EmtError> {
+        let len = line.length_m;
+        if !(len > 0.0 && line.x_frequency_hz > 0.0) {
+            return Err(EmtError::bad(
+                &format!("Line.{}", line.name),
+                "length and x frequency must be positive",
+            ));
+        }
+        Ok((
+            line.r_ohm_per_m.scaled(len),
+            line.x_ohm_per_m
+                .scaled(len / (2.0 * PI * line.x_frequency_hz)),
+        ))
+    }
+
     /// Half the shunt capacitance matrix of a line (what sits at each end), F.
     pub fn half_shunt(line: &network::Line) -> RMat {
         line.c_f_per_m.scaled(0.5 * line.length_m)

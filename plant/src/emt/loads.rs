@@ -46,7 +46,8 @@
 //! 2 ms) behind the notch's settling (a few ms at the default `Q = 1`).
 //!
 //! The injection is evaluated at every EMT step from the held phasor (one `sin_cos` per
-//! step for the whole bank), so it is a smooth sinusoid between samples.
+//! sample for the whole bank, the rotor advanced between samples by a polynomial), so it
+//! is a smooth sinusoid between samples.
 //!
 //! ```
 //! use plant::emt::loads::PowerLoadParams;
@@ -54,7 +55,7 @@
 //! assert_eq!(p.sample_s, 100e-6);
 //! ```
 
-use super::control::{complex_signal_parts, Biquad, Notch};
+use super::control::{complex_signal_parts, small_cos_sin, Biquad, Notch};
 use super::elements::branch_pairs;
 use super::port::{instantaneous, Rule};
 use super::{Component, EmtError};
@@ -62,7 +63,6 @@ use crate::impl_any;
 use crate::network::{self, LoadModel};
 use crate::sparse::Triplets;
 use num_complex::Complex64;
-use std::cell::Cell;
 use std::f64::consts::{PI, SQRT_2};
 
 /// Dynamics of the controlled loads.
@@ -183,10 +183,10 @@ pub struct PowerLoads {
     n_per: f64,
     mean_gain: f64,
     next_sample: f64,
-    /// Time of the last sample, s.
+    /// Time of the last sample, s, and `(cos, sin)` of `w0 t_k` (the rotor is advanced
+    /// from there by [`small_cos_sin`] at each step: one `sin_cos` per sample).
     t_k: f64,
-    /// (t, cos w0 t, sin w0 t) of the last right-hand side, reused by the update.
-    rotor: Cell<(f64, f64, f64)>,
+    rot_k: (f64, f64),
 }
 
 impl PowerLoads {
@@ -216,7 +216,7 @@ impl PowerLoads {
             mean_gain: 1.0,
             next_sample: params.sample_s,
             t_k: 0.0,
-            rotor: Cell::new((f64::NAN, 1.0, 0.0)),
+            rot_k: (1.0, 0.0),
         })
     }
 
@@ -340,14 +340,18 @@ impl PowerLoads {
             .map_or(self.name.as_str(), |m| m.name.as_str())
     }
 
+    /// `(cos, sin)` of `w0 t`, advanced from the last sample.
+    #[inline]
     fn rotor_at(&self, t: f64) -> (f64, f64) {
-        let (tc, c, s) = self.rotor.get();
-        if tc == t {
-            return (c, s);
-        }
+        let (dc, ds) = small_cos_sin(self.w0 * (t - self.t_k));
+        let (c, s) = self.rot_k;
+        (c * dc - s * ds, s * dc + c * ds)
+    }
+
+    fn set_sample_time(&mut self, t: f64) {
+        self.t_k = t;
         let (s, c) = (self.w0 * t).sin_cos();
-        self.rotor.set((t, c, s));
-        (c, s)
+        self.rot_k = (c, s);
     }
 }
 
@@ -413,7 +417,8 @@ impl Component for PowerLoads {
             return;
         }
         self.next_sample += self.params.sample_s;
-        let (s, c) = (self.w0 * (t - 0.5 * self.params.sample_s)).sin_cos();
+        self.set_sample_time(t);
+        let (c, s) = self.rotor_at(t - 0.5 * self.params.sample_s);
         let k = SQRT_2 / (self.mean_gain * self.n_per);
         let alpha = self.alpha;
         for b in &mut self.branches {
@@ -431,16 +436,15 @@ impl Component for PowerLoads {
             b.j_prev = b.j_next;
             b.j_next = b.i - b.v_f * b.g_r;
         }
-        self.t_k = t;
     }
     fn set_time(&mut self, t: f64) {
         self.next_sample = t + self.params.sample_s;
-        self.t_k = t;
+        self.set_sample_time(t);
     }
     fn set_state_from_phasor(&mut self, v: &[Complex64], _f: f64, t: f64) -> Result<(), EmtError> {
         let t_next = t + self.params.sample_s;
         self.next_sample = t_next;
-        self.t_k = t;
+        self.set_sample_time(t);
         let ts = self.params.sample_s;
         for k in 0..self.branches.len() {
             let b = &self.branches[k];
@@ -468,13 +472,9 @@ impl Component for PowerLoads {
         Ok(())
     }
     fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
-        let (tc, c, s) = self.rotor.get();
-        let (c, s) = if tc.is_nan() { (1.0, 0.0) } else { (c, s) };
-        let f = if tc.is_nan() {
-            1.0
-        } else {
-            ((tc - self.t_k) / self.params.sample_s).clamp(0.0, 1.0)
-        };
+        // At the last sample instant (the source's ramp then starts at `j_prev`).
+        let (c, s) = self.rot_k;
+        let f = 0.0;
         for b in &self.branches {
             let j = b.j_prev + (b.j_next - b.j_prev) * f;
             let i = SQRT_2 * (j.re * c - j.im * s) + b.g_r * (v[b.hi] - v[b.lo]);

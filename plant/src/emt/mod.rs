@@ -52,6 +52,8 @@
 //!   voltage sources, current sources, breakers, impedance loads, capacitor banks;
 //! - [`transformer`]: multi-winding transformers from the network data;
 //! - [`inverter`]: the averaged three-leg inverter with its DC link;
+//! - [`bank`]: many line sections' series R-L and many shunt capacitances in one
+//!   component each (what [`build`] uses for a feeder's lines);
 //! - [`shunt`]: three-phase sequence-admittance shunts (magnetising branches, zigzag
 //!   grounding transformers);
 //! - [`loads`]: constant-power and constant-current loads as controlled current sources;
@@ -88,6 +90,7 @@
 //! assert!((i - exact).abs() < 1e-3 * 10.0);
 //! ```
 
+pub mod bank;
 pub mod bess;
 pub mod build;
 pub mod control;

@@ -799,7 +799,106 @@ impl GammaPort {
     }
 }
 
-/// Any of the three port kinds.
+/// Independent inverse inductances from each of many nodes to ground,
+/// `i_k = gamma_k int v_k dt` (a diagonal [`GammaPort`]: one pass over plain arrays, e.g.
+/// a transformer's anti-floating susceptances at all its terminals).
+#[derive(Debug, Clone)]
+pub struct DiagGammaPort {
+    nodes: Vec<usize>,
+    gamma: Vec<f64>,
+    g: Vec<f64>,
+    ratio: f64,
+    i: Vec<f64>,
+    vb: Vec<f64>,
+    hist: Vec<f64>,
+}
+
+impl DiagGammaPort {
+    /// Branches from `nodes[k]` to ground with inverse inductance `gamma[k]` (1/H);
+    /// `None` when the lengths differ or a value is not finite.
+    pub fn new(nodes: Vec<usize>, gamma: Vec<f64>) -> Option<Self> {
+        let n = nodes.len();
+        if n == 0 || gamma.len() != n || gamma.iter().any(|g| !g.is_finite()) {
+            return None;
+        }
+        Some(Self {
+            nodes,
+            gamma,
+            g: vec![0.0; n],
+            ratio: 1.0,
+            i: vec![0.0; n],
+            vb: vec![0.0; n],
+            hist: vec![0.0; n],
+        })
+    }
+
+    /// Companion coefficients for step `h` and `rule`.
+    pub fn set_step(&mut self, h: f64, rule: Rule) {
+        let th = rule.theta();
+        self.ratio = (1.0 - th) / th;
+        for k in 0..self.nodes.len() {
+            self.g[k] = th * h * self.gamma[k];
+            self.hist[k] = self.i[k] + self.ratio * self.g[k] * self.vb[k];
+        }
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        for (&n, &x) in self.nodes.iter().zip(&self.g) {
+            g.push(n, n, x);
+        }
+    }
+
+    /// History current stamp.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for (&n, &x) in self.nodes.iter().zip(&self.hist) {
+            rhs[n] -= x;
+        }
+    }
+
+    /// New state from the solution `v`.
+    #[inline]
+    pub fn update(&mut self, v: &[f64]) {
+        for k in 0..self.nodes.len() {
+            let vk = v[self.nodes[k]];
+            let gv = self.g[k] * vk;
+            let i = gv + self.hist[k];
+            self.i[k] = i;
+            self.vb[k] = vk;
+            self.hist[k] = i + self.ratio * gv;
+        }
+    }
+
+    /// Sinusoidal steady state of node phasors `v` at `w`, time `t`.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
+        for k in 0..self.nodes.len() {
+            let vp = v[self.nodes[k]];
+            let ip = vp * self.gamma[k] / Complex64::new(0.0, w);
+            self.vb[k] = instantaneous(vp, w, t);
+            self.i[k] = instantaneous(ip, w, t);
+            self.hist[k] = self.i[k] + self.ratio * self.g[k] * self.vb[k];
+        }
+    }
+
+    /// Appends (node, current drawn out of the node).
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        for (&n, &i) in self.nodes.iter().zip(&self.i) {
+            out.push((n, i));
+        }
+    }
+
+    /// Magnetic energy `sum i_k^2 / (2 gamma_k)`, J.
+    pub fn energy(&self) -> f64 {
+        self.i
+            .iter()
+            .zip(&self.gamma)
+            .map(|(i, g)| if *g > 0.0 { 0.5 * i * i / g } else { 0.0 })
+            .sum()
+    }
+}
+
+/// Any of the port kinds.
 #[derive(Debug, Clone)]
 pub enum AnyPort {
     /// R-L.
@@ -808,6 +907,8 @@ pub enum AnyPort {
     C(CPort),
     /// G.
     G(GPort),
+    /// Diagonal inverse inductances to ground.
+    DiagGamma(DiagGammaPort),
 }
 
 /// A list of ports acting as one component (no EMFs).
@@ -824,6 +925,7 @@ impl PortSet {
             match p {
                 AnyPort::Rl(x) => x.set_step(h, rule)?,
                 AnyPort::C(x) => x.set_step(h, rule),
+                AnyPort::DiagGamma(x) => x.set_step(h, rule),
                 AnyPort::G(_) => {}
             }
         }
@@ -837,6 +939,7 @@ impl PortSet {
                 AnyPort::Rl(x) => x.stamp_matrix(g),
                 AnyPort::C(x) => x.stamp_matrix(g),
                 AnyPort::G(x) => x.stamp_matrix(g),
+                AnyPort::DiagGamma(x) => x.stamp_matrix(g),
             }
         }
     }
@@ -848,6 +951,7 @@ impl PortSet {
             match p {
                 AnyPort::Rl(x) => x.stamp_rhs(rhs),
                 AnyPort::C(x) => x.stamp_rhs(rhs),
+                AnyPort::DiagGamma(x) => x.stamp_rhs(rhs),
                 AnyPort::G(_) => {}
             }
         }
@@ -859,6 +963,7 @@ impl PortSet {
             match p {
                 AnyPort::Rl(x) => x.update(v),
                 AnyPort::C(x) => x.update(v),
+                AnyPort::DiagGamma(x) => x.update(v),
                 AnyPort::G(_) => {}
             }
         }
@@ -872,6 +977,7 @@ impl PortSet {
                     x.set_phasor_state(v, None, w, t)?;
                 }
                 AnyPort::C(x) => x.set_phasor_state(v, w, t),
+                AnyPort::DiagGamma(x) => x.set_phasor_state(v, w, t),
                 AnyPort::G(_) => {}
             }
         }
@@ -885,6 +991,7 @@ impl PortSet {
                 AnyPort::Rl(x) => x.nodal_currents(out),
                 AnyPort::C(x) => x.nodal_currents(out),
                 AnyPort::G(x) => x.nodal_currents(v, out),
+                AnyPort::DiagGamma(x) => x.nodal_currents(out),
             }
         }
     }
@@ -896,6 +1003,7 @@ impl PortSet {
             .map(|p| match p {
                 AnyPort::Rl(x) => x.energy(),
                 AnyPort::C(x) => x.energy(),
+                AnyPort::DiagGamma(x) => x.energy(),
                 AnyPort::G(_) => 0.0,
             })
             .sum()
@@ -907,7 +1015,7 @@ impl PortSet {
             .iter()
             .map(|p| match p {
                 AnyPort::Rl(x) => x.loss(),
-                AnyPort::C(_) => 0.0,
+                AnyPort::C(_) | AnyPort::DiagGamma(_) => 0.0,
                 AnyPort::G(x) => x.loss(v),
             })
             .sum()

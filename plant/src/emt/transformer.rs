@@ -47,7 +47,7 @@
 //! assert_eq!(tr.phases(), 3);
 //! ```
 
-use super::port::{AnyPort, GPort, PortSet, RlPort, Rule};
+use super::port::{AnyPort, DiagGammaPort, GPort, PortSet, RlPort, Rule};
 use super::{Component, EmtError, GROUND};
 use crate::impl_any;
 use crate::network::{self, Connection};
@@ -247,15 +247,13 @@ impl Transformer {
                     add(winding_nodes[wi][ph], b);
                 }
             }
-            for (n, b) in b_at {
-                let port = RlPort::new(
-                    vec![n, GROUND],
-                    vec![1.0, -1.0],
-                    vec![0.0],
-                    vec![1.0 / (w * b)],
-                )
-                .ok_or_else(|| bad("bad anti-floating susceptance"))?;
-                set.ports.push(AnyPort::Rl(port));
+            // An inductance 1/(w b) to ground per node: inverse inductance w b.
+            let (nodes, gamma): (Vec<usize>, Vec<f64>) =
+                b_at.into_iter().map(|(n, b)| (n, w * b)).unzip();
+            if !nodes.is_empty() {
+                let port = DiagGammaPort::new(nodes, gamma)
+                    .ok_or_else(|| bad("bad anti-floating susceptance"))?;
+                set.ports.push(AnyPort::DiagGamma(port));
             }
         }
         // Neutral impedances.
