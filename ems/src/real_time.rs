@@ -9,9 +9,12 @@
 //! - the **SOC measured** on the plant as the initial SOC;
 //! - the **day-ahead SOC as guidance**: a soft lower target at the horizon's end equal to
 //!   the day-ahead SOC there, each kWh short priced at the day-ahead plan's marginal value
-//!   of stored energy at that time ([`crate::problem::Plan::soc_value_per_kwh`], floored
-//!   at 0) or at `ems.soc_value_per_kwh`; a horizon that reaches the window's end takes the
-//!   scenario's terminal requirement instead.
+//!   of stored energy at that time ([`crate::problem::Plan::soc_value_per_kwh`]), but at
+//!   least at the cheapest shedding a stored kWh can displace later (the lowest priority
+//!   of a sheddable group times the discharge efficiency: a forecast that expects surplus
+//!   PV values energy at nothing, and may be wrong), or at `ems.soc_value_per_kwh`; a
+//!   horizon that reaches the window's end takes the scenario's terminal requirement
+//!   instead.
 //!
 //! So that planning-model errors do not repeat, three corrections come from measurement:
 //!
@@ -311,6 +314,9 @@ pub struct RealTime {
     resolver: Resolver,
     state: RealTimeState,
     limit: LimitModel,
+    /// Least value of a stored kWh: the cheapest shedding it can displace later (lowest
+    /// priority of a sheddable group times the discharge efficiency).
+    value_floor: f64,
     times: Vec<String>,
     /// Model prediction (without bias) of the dispatched interval, for [`RealTime::observe`].
     pending: Option<Pending>,
@@ -355,7 +361,20 @@ impl RealTime {
             .iter()
             .map(|t| t.format("%Y-%m-%dT%H:%M:%S").to_string())
             .collect();
+        let value_floor = da
+            .problem
+            .groups
+            .iter()
+            .filter(|g| !g.critical && g.shed.max_fraction() > 0.0)
+            .map(|g| g.priority)
+            .fold(f64::INFINITY, f64::min);
+        let value_floor = if value_floor.is_finite() {
+            value_floor * da.problem.bess.eta_discharge
+        } else {
+            0.0
+        };
         Ok(Self {
+            value_floor,
             settings: RealTimeSettings::from_scenario(s),
             limit: da.limit,
             da,
@@ -480,7 +499,7 @@ impl RealTime {
             let price = self
                 .settings
                 .soc_value_per_kwh
-                .unwrap_or_else(|| self.da.plan.soc_value_per_kwh[end].max(0.0));
+                .unwrap_or_else(|| self.da.plan.soc_value_per_kwh[end].max(self.value_floor));
             pr.soc_target = Some(SocTarget {
                 soc_pct: self.da.plan.soc_pct[end],
                 per_kwh: price,
