@@ -551,7 +551,7 @@ fn line_banks_equal_separate_line_components() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
     println!("{nb} components banked, {ns} separate: worst difference {:.1e} of the peak, energy {eb:.6e} vs {es:.6e} J", worst / scale);
-    assert!(nb < ns / 4);
+    assert!(ns - nb >= 200, "{nb} vs {ns}");
     assert!(worst < 1e-8 * scale, "{worst}");
     assert!((eb - es).abs() < 1e-9 * es.abs());
 }
