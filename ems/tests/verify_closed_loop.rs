@@ -156,4 +156,29 @@ fn restored_day_equals_the_uninterrupted_day() {
     for (a, b) in part.iter().zip(&all) {
         assert_eq!(a, b, "interval {}", a.interval);
     }
+    // Discrete blocks (the Sw5 groups) keep their level for at least 15 min (3
+    // intervals) after each change; at least one changes on this cloudy hour.
+    let groups = &whole.real_time().day_ahead().problem.groups;
+    let mut changes = 0;
+    for (g, grp) in groups.iter().enumerate() {
+        if !matches!(grp.shed, ems::groups::ShedMode::Blocks { .. }) {
+            continue;
+        }
+        let levels: Vec<f64> = all.iter().map(|r| r.dispatch.shed_fraction[g]).collect();
+        let mut last_change: Option<usize> = None;
+        for i in 1..levels.len() {
+            if (levels[i] - levels[i - 1]).abs() > 1e-9 {
+                if let Some(j) = last_change {
+                    assert!(
+                        i - j >= 3,
+                        "{}: changes at {j} and {i}: {levels:?}",
+                        grp.name
+                    );
+                }
+                last_change = Some(i);
+                changes += 1;
+            }
+        }
+    }
+    assert!(changes > 0, "no block changed level");
 }
