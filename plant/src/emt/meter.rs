@@ -110,13 +110,21 @@ impl CycleMeter {
         let t_start = t_end - self.period;
         let acc = &mut out[..n];
         acc.iter_mut().for_each(|a| *a = Complex64::new(0.0, 0.0));
-        let rot = |t: f64| Complex64::from_polar(1.0, -self.w * t);
+        // e^{-j w t} at each sample, walking back from the newest: one rotation per
+        // sample (the factor recomputed only when the spacing changes).
         let mut back = 0;
-        let mut r1 = rot(t_end);
+        let mut r1 = Complex64::from_polar(1.0, -self.w * t_end);
+        let mut last_dt = f64::NAN;
+        let mut step = Complex64::new(1.0, 0.0);
         loop {
             let (k1, k0) = (self.at(back), self.at(back + 1));
             let (t1, t0) = (self.t[k1], self.t[k0]);
-            let r0 = rot(t0);
+            let dt = t1 - t0;
+            if dt != last_dt {
+                step = Complex64::from_polar(1.0, self.w * dt);
+                last_dt = dt;
+            }
+            let r0 = r1 * step;
             if t0 <= t_start {
                 let f = (t_start - t0) / (t1 - t0);
                 for j in 0..n {
