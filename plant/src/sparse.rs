@@ -456,14 +456,13 @@ impl<T: Scalar> Lu<T> {
         let sym = &*self.sym;
         let n = sym.n;
         let work = &mut work[..n];
-        for (w, &p) in work.iter_mut().zip(&sym.perm) {
-            *w = x[p];
-        }
+        let perm = &sym.perm[..n];
         let ptr = &sym.ptr[..n + 1];
         let lptr = &self.lrow_ptr[..n + 1];
+        // Forward: row k of L (gathered), the permutation read on the way.
         for k in 0..n {
             let row = &self.lrow[lptr[k]..lptr[k + 1]];
-            let (mut a0, mut a1) = (work[k], T::zero());
+            let (mut a0, mut a1) = (x[perm[k]], T::zero());
             let mut it = row.chunks_exact(2);
             for pair in &mut it {
                 a0 -= pair[0].1 * work[pair[0].0 as usize];
@@ -474,6 +473,7 @@ impl<T: Scalar> Lu<T> {
             }
             work[k] = a0 + a1;
         }
+        // Backward: row k of U, written back through the permutation on the way.
         for k in (0..n).rev() {
             let col = &self.pack[ptr[k]..ptr[k + 1]];
             // Two partial sums: the adds of a long row do not wait on each other.
@@ -486,10 +486,9 @@ impl<T: Scalar> Lu<T> {
             for &(j, _, u) in it.remainder() {
                 a0 -= u * work[j as usize];
             }
-            work[k] = (a0 + a1) * self.inv_diag[k];
-        }
-        for (w, &p) in work.iter().zip(&sym.perm) {
-            x[p] = *w;
+            let y = (a0 + a1) * self.inv_diag[k];
+            work[k] = y;
+            x[perm[k]] = y;
         }
     }
 

@@ -5,7 +5,9 @@
 //! # Equations
 //!
 //! Each load branch (a wye phase or a delta leg) with branch voltage `v(t)` is sampled
-//! every `T_s` ([`PowerLoadParams::sample_s`], default 100 us). At sample `k`:
+//! every `T_s` ([`PowerLoadParams::sample_s`], default 200 us: the loads are plant, not
+//! controls, and their time constant is 2 ms; 100 us gives the same results). At sample
+//! `k`:
 //!
 //! ```text
 //!     v_m(k) = trapezoidal mean of v over (t_k - T_s, t_k]     (the EMT steps inside)
@@ -52,7 +54,7 @@
 //! ```
 //! use plant::emt::loads::PowerLoadParams;
 //! let p = PowerLoadParams::default();
-//! assert_eq!(p.sample_s, 100e-6);
+//! assert_eq!(p.sample_s, 200e-6);
 //! ```
 
 use super::control::{complex_signal_parts, small_cos_sin, Biquad, Notch};
@@ -82,7 +84,7 @@ impl Default for PowerLoadParams {
     fn default() -> Self {
         Self {
             tau_s: 2e-3,
-            sample_s: 100e-6,
+            sample_s: 200e-6,
             notch_q: 1.0,
         }
     }

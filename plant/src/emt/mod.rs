@@ -518,7 +518,10 @@ impl Simulation {
         self.lu.solve_with_work(&mut self.rhs[1..], &mut self.work);
         self.rhs[0] = 0.0;
         std::mem::swap(&mut self.v, &mut self.rhs);
-        if let Some(bad) = self.v.iter().position(|x| !x.is_finite()) {
+        // One vectorisable pass: the sum is finite exactly when every voltage is (short
+        // of an overflow, which the search below then reports too).
+        if !self.v.iter().sum::<f64>().is_finite() {
+            let bad = self.v.iter().position(|x| !x.is_finite()).unwrap_or(0);
             return Err(EmtError::NotFinite {
                 node: self.circuit.node_name(bad),
                 t: t1,
