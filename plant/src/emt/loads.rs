@@ -122,40 +122,9 @@ struct Branch {
 impl Branch {
     /// The phasor model's current law at branch voltage `v` (RMS phasor).
     fn law(&self, v: Complex64) -> Complex64 {
-        let vb = self.vbase;
-        let yeq = self.s.conj() / (vb * vb);
-        let vmag = v.norm_sqr().sqrt();
-        match self.model {
-            LoadModel::ConstantZ => yeq * v,
-            LoadModel::ConstantPq => {
-                if vmag <= self.vlow * vb {
-                    yeq * v
-                } else if vmag <= self.vmin * vb {
-                    let i_low = yeq * (self.vlow * vb);
-                    let i_min = yeq / (self.vmin * self.vmin) * (self.vmin * vb);
-                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
-                    (i_low + (i_min - i_low) * f) * v / vmag
-                } else if vmag > self.vmax * vb {
-                    yeq / (self.vmax * self.vmax) * v
-                } else {
-                    (self.s / v).conj()
-                }
-            }
-            LoadModel::ConstantI => {
-                if vmag <= self.vlow * vb {
-                    yeq * v
-                } else if vmag <= self.vmin * vb {
-                    let i_low = yeq * (self.vlow * vb);
-                    let i_min = yeq / self.vmin * (self.vmin * vb);
-                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
-                    (i_low + (i_min - i_low) * f) * v / vmag
-                } else if vmag > self.vmax * vb {
-                    yeq / self.vmax * v
-                } else {
-                    (self.s / (v / vmag * vb)).conj()
-                }
-            }
-        }
+        crate::phasor::load_current(
+            self.model, self.s, self.vbase, self.vmin, self.vmax, self.vlow, v,
+        )
     }
 }
 

@@ -158,42 +158,69 @@ impl LoadBranch {
     /// Current drawn by the branch at branch voltage `v`, with multiplier `mult`.
     #[inline]
     fn current(&self, v: Complex64, mult: f64) -> Complex64 {
-        let s = self.s_va * mult;
-        let vb = self.vbase_v;
-        let yeq = s.conj() / (vb * vb);
-        // sqrt of the squared norm: `norm()` goes through `hypot`, several times slower.
-        let vmag = v.norm_sqr().sqrt();
-        match self.model {
-            LoadModel::ConstantZ => yeq * v,
-            LoadModel::ConstantPq => {
-                if vmag <= self.vlow * vb {
-                    yeq * v
-                } else if vmag <= self.vmin * vb {
-                    // Current magnitude interpolated linearly from the rated-impedance
-                    // current at Vlow to the constant-power current at Vmin.
-                    let i_low = yeq * (self.vlow * vb);
-                    let i_min = yeq / (self.vmin * self.vmin) * (self.vmin * vb);
-                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
-                    (i_low + (i_min - i_low) * f) * v / vmag
-                } else if vmag > self.vmax * vb {
-                    yeq / (self.vmax * self.vmax) * v
-                } else {
-                    (s / v).conj()
-                }
+        load_current(
+            self.model,
+            self.s_va * mult,
+            self.vbase_v,
+            self.vmin,
+            self.vmax,
+            self.vlow,
+            v,
+        )
+    }
+}
+
+/// OpenDSS's load law: the current drawn by one load branch of rated power `s_va` (VA,
+/// at the branch base `vbase_v`, V) at branch voltage `v` (RMS phasor, V).
+///
+/// Within `[vmin, vmax]` (pu of `vbase_v`) the model holds (constant PQ, impedance, or
+/// current magnitude at the power-factor angle); above `vmax` the load is the impedance
+/// that draws its rating at `vmax`; between `vlow` and `vmin` the current magnitude runs
+/// linearly from the rated-impedance current at `vlow` to the model's current at `vmin`;
+/// below `vlow` it is the rated-voltage impedance. The phasor solver and the EMT's
+/// controlled loads both use this one law.
+#[inline]
+pub fn load_current(
+    model: LoadModel,
+    s_va: Complex64,
+    vbase_v: f64,
+    vmin: f64,
+    vmax: f64,
+    vlow: f64,
+    v: Complex64,
+) -> Complex64 {
+    let vb = vbase_v;
+    let yeq = s_va.conj() / (vb * vb);
+    // sqrt of the squared norm: `norm()` goes through `hypot`, several times slower.
+    let vmag = v.norm_sqr().sqrt();
+    match model {
+        LoadModel::ConstantZ => yeq * v,
+        LoadModel::ConstantPq => {
+            if vmag <= vlow * vb {
+                yeq * v
+            } else if vmag <= vmin * vb {
+                let i_low = yeq * (vlow * vb);
+                let i_min = yeq / (vmin * vmin) * (vmin * vb);
+                let f = (vmag - vlow * vb) / ((vmin - vlow) * vb);
+                (i_low + (i_min - i_low) * f) * v / vmag
+            } else if vmag > vmax * vb {
+                yeq / (vmax * vmax) * v
+            } else {
+                (s_va / v).conj()
             }
-            LoadModel::ConstantI => {
-                if vmag <= self.vlow * vb {
-                    yeq * v
-                } else if vmag <= self.vmin * vb {
-                    let i_low = yeq * (self.vlow * vb);
-                    let i_min = yeq / self.vmin * (self.vmin * vb);
-                    let f = (vmag - self.vlow * vb) / ((self.vmin - self.vlow) * vb);
-                    (i_low + (i_min - i_low) * f) * v / vmag
-                } else if vmag > self.vmax * vb {
-                    yeq / self.vmax * v
-                } else {
-                    (s / (v / vmag * vb)).conj()
-                }
+        }
+        LoadModel::ConstantI => {
+            if vmag <= vlow * vb {
+                yeq * v
+            } else if vmag <= vmin * vb {
+                let i_low = yeq * (vlow * vb);
+                let i_min = yeq / vmin * (vmin * vb);
+                let f = (vmag - vlow * vb) / ((vmin - vlow) * vb);
+                (i_low + (i_min - i_low) * f) * v / vmag
+            } else if vmag > vmax * vb {
+                yeq / vmax * v
+            } else {
+                (s_va / (v / vmag * vb)).conj()
             }
         }
     }
