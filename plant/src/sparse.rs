@@ -230,6 +230,7 @@ impl Symbolic {
             pattern_of[v] = nb;
             adj[v].clear();
         }
+        let perm = level_order(&perm, &pattern_of);
         let mut iperm = vec![0; n];
         for (k, &v) in perm.iter().enumerate() {
             iperm[v] = k;
@@ -327,6 +328,37 @@ impl Symbolic {
             })
             .collect()
     }
+}
+
+/// Reorders an elimination order `perm` by levels of its elimination tree: leaves first,
+/// then every unknown whose subtree is done, ties kept in `perm`'s order.
+///
+/// `pattern_of[v]` is the set of unknowns adjacent to `v` when `v` is eliminated (the
+/// pattern of its column of `L`). Any topological order of the elimination tree gives
+/// the same filled pattern (Liu, "The role of elimination trees in sparse
+/// factorization", 1990), so the fill is unchanged; what changes is that consecutive
+/// pivots of one level are independent. In the substitutions the row of pivot `k` waits
+/// on the rows its entries name, and along a radial feeder min-degree puts a lateral's
+/// nodes one after the other: each row then waits on the store of the row before it. In
+/// level order consecutive rows lie on different branches and the processor overlaps
+/// them, so the substitutions run at the rate of their arithmetic, not of their chain.
+fn level_order(perm: &[usize], pattern_of: &[Vec<usize>]) -> Vec<usize> {
+    let n = perm.len();
+    let mut pos = vec![0; n];
+    for (k, &v) in perm.iter().enumerate() {
+        pos[v] = k;
+    }
+    // level(v) = 1 + max level of its children; the parent of v is the neighbour
+    // eliminated first after it (every neighbour is eliminated after v).
+    let mut level = vec![0usize; n];
+    for &v in perm {
+        if let Some(&p) = pattern_of[v].iter().min_by_key(|&&j| pos[j]) {
+            level[p] = level[p].max(level[v] + 1);
+        }
+    }
+    let mut out = perm.to_vec();
+    out.sort_by_key(|&v| (level[v], pos[v]));
+    out
 }
 
 /// Numeric LU factors of a matrix with a [`Symbolic`] pattern.
@@ -621,5 +653,58 @@ mod tests {
         }
         let sym = Symbolic::analyse(n, a.pattern());
         assert_eq!(sym.nnz_l(), n - 1, "no fill-in beyond the original edges");
+    }
+
+    /// A comb: a backbone of 8 nodes with a lateral of 6 at each. A tree has no fill in
+    /// any elimination order that takes leaves first, so nnz(L) is the edge count; the
+    /// level order must interleave the laterals (consecutive pivots on different
+    /// laterals), and the factors must still solve the system.
+    #[test]
+    fn level_order_keeps_the_fill_and_interleaves_branches() {
+        let (nb, nl) = (8, 6);
+        let n = nb * (nl + 1);
+        let mut a = Triplets::new(n);
+        let mut edges = 0;
+        let mut edge = |a: &mut Triplets<f64>, i: usize, j: usize| {
+            a.push(i, j, -1.0);
+            a.push(j, i, -1.0);
+            edges += 1;
+        };
+        for b in 0..nb {
+            if b > 0 {
+                edge(&mut a, b - 1, b);
+            }
+            for k in 0..nl {
+                let node = nb + b * nl + k;
+                let prev = if k == 0 { b } else { node - 1 };
+                edge(&mut a, prev, node);
+            }
+        }
+        for i in 0..n {
+            a.push(i, i, 4.0);
+        }
+        let sym = Symbolic::analyse(n, a.pattern());
+        assert_eq!(sym.nnz_l(), edges);
+        // Min-degree runs along one lateral after another (and ends in the last one,
+        // the tree's root); in level order the first pivots are the other laterals'
+        // tips, each on a different lateral.
+        let lateral = |v: usize| (v >= nb).then(|| (v - nb) / nl);
+        let mut first: Vec<usize> = sym.perm[..nb - 1]
+            .iter()
+            .filter_map(|&v| lateral(v))
+            .collect();
+        first.sort_unstable();
+        first.dedup();
+        assert_eq!(first.len(), nb - 1, "first pivots {:?}", &sym.perm[..nb]);
+        let lu = Lu::factor(&sym, &a).unwrap();
+        let x0: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        let mut b = a.mul_vec(&x0);
+        lu.solve_in_place(&mut b);
+        let err = b
+            .iter()
+            .zip(&x0)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-13, "solve error {err}");
     }
 }

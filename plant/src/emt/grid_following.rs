@@ -42,13 +42,13 @@
 //! assert_eq!(GridFollowingParams::default().pll_fn_hz, 20.0);
 //! ```
 
-use super::control::{complex_signal_parts, LowPass, Notch, Pi};
+use super::control::{complex_signal_parts, small_cos_sin, LowPass, Notch, Pi};
 use super::loads::trapezoidal_mean_gain;
 use super::port::{instantaneous, Rule};
 use super::{Component, EmtError};
 use crate::impl_any;
 use crate::network;
-use crate::sequence::{clarke, fortescue, inverse_clarke, park};
+use crate::sequence::{clarke, fortescue, inverse_clarke};
 use crate::sparse::Triplets;
 use num_complex::Complex64;
 use std::f64::consts::{PI, SQRT_2};
@@ -101,6 +101,9 @@ pub struct GridFollowingInverter {
     theta_next: f64,
     /// Angle, frequency and time of the last sample.
     theta_k: f64,
+    /// `(cos, sin)` of `theta_k` (the rotor is advanced between samples by a
+    /// polynomial, not by `sin_cos` at every step).
+    rot_k: (f64, f64),
     omega_k: f64,
     t_k: f64,
     next_sample: f64,
@@ -172,6 +175,7 @@ impl GridFollowingInverter {
             lp_q: LowPass::new(p.voltage_filter_hz, p.sample_s),
             theta_next: 0.0,
             theta_k: 0.0,
+            rot_k: (1.0, 0.0),
             omega_k: w0,
             t_k: 0.0,
             next_sample: p.sample_s,
@@ -236,10 +240,12 @@ impl GridFollowingInverter {
     #[inline]
     fn currents_at(&self, t: f64) -> [f64; 3] {
         let dt = t - self.t_k;
-        let th = self.theta_k + self.omega_k * dt;
         let f = (dt / self.params.sample_s).clamp(0.0, 1.0);
         let i = self.idq_prev + (self.idq - self.idq_prev) * f;
-        let (s, c) = th.sin_cos();
+        // e^{j (theta_k + w_k dt)}, |w_k dt| <= w_k T_s (0.04 rad at 100 us).
+        let (dc, ds) = small_cos_sin(self.omega_k * dt);
+        let (ck, sk) = self.rot_k;
+        let (c, s) = (ck * dc - sk * ds, sk * dc + ck * ds);
         let a = i.re * c - i.im * s;
         let b = i.re * s + i.im * c;
         inverse_clarke([a, b, 0.0])
@@ -291,10 +297,12 @@ impl Component for GridFollowingInverter {
         self.v_last = vn;
         self.acc = [0.0; 3];
         let ab = clarke(mean);
-        let dq = park(
-            [ab[0], ab[1]],
-            th - 0.5 * self.params.sample_s * self.omega_k,
-        );
+        // Park at the interval's midpoint, th - T_s w_k-1 / 2 = theta_k-1 + T_s w_k-1 / 2:
+        // the last sample's rotor advanced by half an interval.
+        let (dc, ds) = small_cos_sin(0.5 * self.params.sample_s * self.omega_k);
+        let (ck, sk) = self.rot_k;
+        let (c, s) = (ck * dc - sk * ds, sk * dc + ck * ds);
+        let dq = [ab[0] * c + ab[1] * s, -ab[0] * s + ab[1] * c];
         let vd = self.nd.step(dq[0]);
         let vq = self.nq.step(dq[1]);
         self.vdq = Complex64::new(vd, vq);
@@ -310,6 +318,8 @@ impl Component for GridFollowingInverter {
             self.idq += (target - self.idq) * self.alpha;
         }
         self.theta_k = th;
+        let (s, c) = th.sin_cos();
+        self.rot_k = (c, s);
         self.omega_k = omega;
         self.t_k = t;
         self.theta_next = (th + self.params.sample_s * omega).rem_euclid(2.0 * PI);
@@ -333,6 +343,8 @@ impl Component for GridFollowingInverter {
         let t_next = t + ts;
         // The last sample was at t: angle w0 t + phi, frequency w0.
         self.theta_k = (self.w0 * t + phi).rem_euclid(2.0 * PI);
+        let (s, c) = self.theta_k.sin_cos();
+        self.rot_k = (c, s);
         self.omega_k = self.w0;
         self.t_k = t;
         self.theta_next = (self.theta_k + ts * self.w0).rem_euclid(2.0 * PI);

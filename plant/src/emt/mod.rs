@@ -331,6 +331,28 @@ impl Circuit {
     }
 }
 
+/// True when `v = G^-1 b` with a stored dense inverse (`n^2` multiply-adds, contiguous
+/// and independent) costs less than the two sparse substitutions (`2 nnz(L) + n`
+/// multiply-adds, each with an index load, in chains of dependent rows). The factor 4
+/// is the measured cost ratio of a sparse to a dense multiply-add on this code (the
+/// `emt` benchmark: a 12-node plant solves 3x faster dense); beyond 48 unknowns the
+/// inverse would also leave the L1 cache.
+fn dense_pays(n: usize, nnz_l: usize) -> bool {
+    n <= 48 && n * n <= 4 * (2 * nnz_l + n)
+}
+
+/// `out = inv b` with `inv` column-major of order `b.len()`: a sum of scaled columns
+/// (an axpy per column, which vectorises without reassociating a dot product).
+fn dense_solve(inv: &[f64], b: &[f64], out: &mut [f64]) {
+    let n = b.len();
+    out.iter_mut().for_each(|x| *x = 0.0);
+    for (col, &bj) in inv.chunks_exact(n).zip(b) {
+        for (o, &c) in out.iter_mut().zip(col) {
+            *o += c * bj;
+        }
+    }
+}
+
 /// One ideal-source node: the row entries the identity row replaced.
 #[derive(Debug, Clone)]
 struct DrivenRow {
@@ -350,6 +372,9 @@ pub struct Simulation {
     reduced: Triplets<f64>,
     sym: Arc<Symbolic>,
     lu: Lu<f64>,
+    /// `G^-1` (column-major, order n) when the circuit is small enough that a dense
+    /// product beats the sparse substitutions (see [`dense_pays`]).
+    dense_inv: Vec<f64>,
     switching: Vec<usize>,
     driven: Vec<DrivenRow>,
     driven_of: Vec<Option<usize>>,
@@ -391,6 +416,7 @@ impl Simulation {
             rhs: vec![0.0; n + 1],
             v: vec![0.0; n + 1],
             work: vec![0.0; n],
+            dense_inv: Vec::new(),
             circuit,
             dt,
             t0: 0.0,
@@ -486,6 +512,16 @@ impl Simulation {
             r => r,
         };
         self.lu = res.map_err(|e| self.sparse_error(e))?;
+        self.dense_inv.clear();
+        if dense_pays(n, self.sym.nnz_l()) {
+            // Column j of G^-1 is the solution for the unit vector e_j.
+            self.dense_inv.resize(n * n, 0.0);
+            for j in 0..n {
+                let col = &mut self.dense_inv[j * n..(j + 1) * n];
+                col[j] = 1.0;
+                self.lu.solve_with_work(col, &mut self.work);
+            }
+        }
         self.refactors += 1;
         Ok(())
     }
@@ -515,9 +551,14 @@ impl Simulation {
                 self.circuit.comps[k].stamp_driven(t1, &mut self.rhs);
             }
         }
-        self.lu.solve_with_work(&mut self.rhs[1..], &mut self.work);
-        self.rhs[0] = 0.0;
-        std::mem::swap(&mut self.v, &mut self.rhs);
+        if self.dense_inv.is_empty() {
+            self.lu.solve_with_work(&mut self.rhs[1..], &mut self.work);
+            self.rhs[0] = 0.0;
+            std::mem::swap(&mut self.v, &mut self.rhs);
+        } else {
+            dense_solve(&self.dense_inv, &self.rhs[1..], &mut self.v[1..]);
+            self.v[0] = 0.0;
+        }
         // One vectorisable pass: the sum is finite exactly when every voltage is (short
         // of an overflow, which the search below then reports too).
         if !self.v.iter().sum::<f64>().is_finite() {
@@ -711,5 +752,48 @@ impl Simulation {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The stored dense inverse gives the sparse substitutions' solution.
+    #[test]
+    fn dense_inverse_solve_matches_the_sparse_solve() {
+        let n = 9;
+        let mut a = Triplets::new(n);
+        for i in 0..n {
+            a.push(i, i, 3.0 + i as f64 * 0.1);
+            if i + 1 < n {
+                a.push(i, i + 1, -1.0);
+                a.push(i + 1, i, -1.0);
+            }
+        }
+        a.push(0, n - 1, -0.5);
+        a.push(n - 1, 0, -0.5);
+        let sym = Symbolic::analyse(n, a.pattern());
+        let lu = Lu::factor(&sym, &a).unwrap();
+        let mut work = vec![0.0; n];
+        let mut inv = vec![0.0; n * n];
+        for j in 0..n {
+            inv[j * n + j] = 1.0;
+            lu.solve_with_work(&mut inv[j * n..(j + 1) * n], &mut work);
+        }
+        let b: Vec<f64> = (0..n).map(|i| (i as f64).cos() * 10.0).collect();
+        let mut x = b.clone();
+        lu.solve_with_work(&mut x, &mut work);
+        let mut y = vec![0.0; n];
+        dense_solve(&inv, &b, &mut y);
+        for i in 0..n {
+            assert!(
+                (x[i] - y[i]).abs() < 1e-13 * x[i].abs().max(1.0),
+                "{i}: {} {}",
+                x[i],
+                y[i]
+            );
+        }
+        assert!(dense_pays(12, 30) && !dense_pays(281, 895));
     }
 }

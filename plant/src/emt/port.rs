@@ -139,19 +139,56 @@ pub fn series_incidence(n: usize) -> Vec<f64> {
     k
 }
 
-/// Sparse entries `(branch, node, value)` of an incidence matrix, for the hot loops.
-fn sparse_k(k: &[f64], nb: usize, nodes: &[usize]) -> Vec<(usize, usize, f64)> {
-    let m = nodes.len();
-    let mut out = Vec::new();
-    for p in 0..nb {
-        for j in 0..m {
-            let v = k[p * m + j];
-            if v != 0.0 && nodes[j] != GROUND_NODE {
-                out.push((p, nodes[j], v));
+/// The nonzero entries of an incidence matrix by branch (ground columns dropped), for
+/// the hot loops: branch `p`'s `(node, value)` pairs are `ent[start[p]..start[p + 1]]`,
+/// so a branch voltage `(K v)_p` sums in a register (no store-to-load chain through an
+/// accumulator array when several nodes feed one branch).
+#[derive(Debug, Clone)]
+struct SparseK {
+    nb: usize,
+    start: [u32; MAX_BRANCHES + 1],
+    ent: Vec<(usize, f64)>,
+}
+
+impl SparseK {
+    fn new(k: &[f64], nb: usize, nodes: &[usize]) -> Self {
+        let m = nodes.len();
+        let mut start = [0u32; MAX_BRANCHES + 1];
+        let mut ent = Vec::new();
+        for p in 0..nb {
+            for j in 0..m {
+                let v = k[p * m + j];
+                if v != 0.0 && nodes[j] != GROUND_NODE {
+                    ent.push((nodes[j], v));
+                }
+            }
+            start[p + 1] = ent.len() as u32;
+        }
+        Self { nb, start, ent }
+    }
+
+    /// `kv[p] += (K v)_p` for every branch.
+    #[inline(always)]
+    fn gather_add(&self, v: &[f64], kv: &mut [f64; MAX_BRANCHES]) {
+        for p in 0..self.nb {
+            let mut a = kv[p];
+            for &(n, k) in &self.ent[self.start[p] as usize..self.start[p + 1] as usize] {
+                a += k * v[n];
+            }
+            kv[p] = a;
+        }
+    }
+
+    /// `rhs -= K^T src`.
+    #[inline(always)]
+    fn scatter_sub(&self, src: &[f64], rhs: &mut [f64]) {
+        for p in 0..self.nb {
+            let s = src[p];
+            for &(n, k) in &self.ent[self.start[p] as usize..self.start[p + 1] as usize] {
+                rhs[n] -= k * s;
             }
         }
     }
-    out
 }
 
 const GROUND_NODE: usize = 0;
@@ -180,7 +217,7 @@ pub struct RlPort {
     nb: usize,
     nodes: Vec<usize>,
     k: Vec<f64>,
-    ks: Vec<(usize, usize, f64)>,
+    ks: SparseK,
     r: Vec<f64>,
     l: Vec<f64>,
     g: Vec<f64>,
@@ -215,7 +252,7 @@ impl RlPort {
         if r.iter().chain(&l).any(|v| !v.is_finite()) {
             return None;
         }
-        let ks = sparse_k(&k, nb, &nodes);
+        let ks = SparseK::new(&k, nb, &nodes);
         Some(Self {
             nb,
             ks,
@@ -311,9 +348,7 @@ impl RlPort {
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
         let src = if self.has_emf { &self.src } else { &self.hist };
-        for &(p, n, k) in &self.ks {
-            rhs[n] -= k * src[p];
-        }
+        self.ks.scatter_sub(src, rhs);
     }
 
     /// New state from the solution `v`; the history is refreshed with the same EMF.
@@ -347,9 +382,7 @@ impl RlPort {
         if self.has_emf {
             kv[..nb].copy_from_slice(&self.emf_next[..nb]);
         }
-        for &(p, n, k) in &self.ks {
-            kv[p] += k * v[n];
-        }
+        self.ks.gather_add(v, &mut kv);
         sq_matvec(&self.g, nb, &kv[..nb], &mut gkv[..nb]);
         for p in 0..nb {
             self.i[p] = gkv[p] + self.hist[p];
@@ -445,7 +478,7 @@ pub struct CPort {
     nb: usize,
     nodes: Vec<usize>,
     k: Vec<f64>,
-    ks: Vec<(usize, usize, f64)>,
+    ks: SparseK,
     c: Vec<f64>,
     g: Vec<f64>,
     gn: Vec<f64>,
@@ -466,7 +499,7 @@ impl CPort {
         if nb == 0 || nb > MAX_BRANCHES || c.len() != nb * nb || c.iter().any(|v| !v.is_finite()) {
             return None;
         }
-        let ks = sparse_k(&k, nb, &nodes);
+        let ks = SparseK::new(&k, nb, &nodes);
         Some(Self {
             nb,
             ks,
@@ -510,9 +543,7 @@ impl CPort {
     /// History current stamp: `rhs -= K^T I_h`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        for &(p, n, k) in &self.ks {
-            rhs[n] -= k * self.hist[p];
-        }
+        self.ks.scatter_sub(&self.hist, rhs);
     }
 
     /// New state from the solution `v`: `i = G vb' + I_h`, then
@@ -521,9 +552,7 @@ impl CPort {
     pub fn update(&mut self, v: &[f64]) {
         let nb = self.nb;
         let mut kv = [0.0; MAX_BRANCHES];
-        for &(p, n, k) in &self.ks {
-            kv[p] += k * v[n];
-        }
+        self.ks.gather_add(v, &mut kv);
         let mut gv = [0.0; MAX_BRANCHES];
         sq_matvec(&self.g, nb, &kv[..nb], &mut gv[..nb]);
         for p in 0..nb {
@@ -670,7 +699,7 @@ pub struct GammaPort {
     nb: usize,
     nodes: Vec<usize>,
     k: Vec<f64>,
-    ks: Vec<(usize, usize, f64)>,
+    ks: SparseK,
     gamma: Vec<f64>,
     g: Vec<f64>,
     gn: Vec<f64>,
@@ -696,7 +725,7 @@ impl GammaPort {
         {
             return None;
         }
-        let ks = sparse_k(&k, nb, &nodes);
+        let ks = SparseK::new(&k, nb, &nodes);
         Some(Self {
             nb,
             ks,
@@ -740,9 +769,7 @@ impl GammaPort {
     /// History current stamp: `rhs -= K^T I_h`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        for &(p, n, k) in &self.ks {
-            rhs[n] -= k * self.hist[p];
-        }
+        self.ks.scatter_sub(&self.hist, rhs);
     }
 
     /// New state from the solution `v`.
@@ -750,9 +777,7 @@ impl GammaPort {
     pub fn update(&mut self, v: &[f64]) {
         let nb = self.nb;
         let mut kv = [0.0; MAX_BRANCHES];
-        for &(p, n, k) in &self.ks {
-            kv[p] += k * v[n];
-        }
+        self.ks.gather_add(v, &mut kv);
         let mut gv = [0.0; MAX_BRANCHES];
         sq_matvec(&self.g, nb, &kv[..nb], &mut gv[..nb]);
         for p in 0..nb {
