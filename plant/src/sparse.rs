@@ -371,9 +371,9 @@ pub struct Lu<T> {
     scale: Vec<f64>,
     /// 1 / U(k,k), so that the backward substitution multiplies instead of divides.
     inv_diag: Vec<T>,
-    /// `(index, L value, U value)` per off-diagonal, in `Symbolic::idx` order (column k of
-    /// L and row k of U share their pattern): the substitutions read one array.
-    pack: Vec<(u32, T, T)>,
+    /// U by rows without the diagonal, `(column, value)`, in `Symbolic::idx` order (row k of U and column
+    /// k of L share their pattern).
+    urow: Vec<(u32, T)>,
     /// L by rows: `(column, value)` of row k in `lrow[lrow_ptr[k]..lrow_ptr[k+1]]`, and
     /// where each value comes from in `pack` (the forward substitution gathers along a
     /// row instead of scattering down a column: no store-to-load chains).
@@ -391,7 +391,7 @@ impl<T: Scalar> Lu<T> {
             vals: vec![T::zero(); sym.n + 2 * sym.idx.len()],
             scale: vec![0.0; sym.n],
             inv_diag: vec![T::zero(); sym.n],
-            pack: sym.idx.iter().map(|&i| (i, T::zero(), T::zero())).collect(),
+            urow: sym.idx.iter().map(|&i| (i, T::zero())).collect(),
             lrow_ptr: Vec::new(),
             lrow: Vec::new(),
             lrow_src: Vec::new(),
@@ -466,9 +466,8 @@ impl<T: Scalar> Lu<T> {
         for k in 0..n {
             self.inv_diag[k] = T::one() / self.vals[k];
         }
-        for (p, e) in self.pack.iter_mut().enumerate() {
-            e.1 = self.vals[n + m + p];
-            e.2 = self.vals[n + p];
+        for (p, e) in self.urow.iter_mut().enumerate() {
+            e.1 = self.vals[n + p];
         }
         for (e, &src) in self.lrow.iter_mut().zip(&self.lrow_src) {
             e.1 = self.vals[n + m + src as usize];
@@ -487,40 +486,38 @@ impl<T: Scalar> Lu<T> {
     pub fn solve_with_work(&self, x: &mut [T], work: &mut [T]) {
         let sym = &*self.sym;
         let n = sym.n;
-        let work = &mut work[..n];
+        assert!(
+            x.len() >= n && work.len() >= n,
+            "vectors shorter than the order"
+        );
         let perm = &sym.perm[..n];
         let ptr = &sym.ptr[..n + 1];
         let lptr = &self.lrow_ptr[..n + 1];
+        // SAFETY (every unchecked access below): `perm` is a permutation of 0..n, and
+        // every stored column index of a row k of L or U is < n (L: < k, U: > k), as
+        // `Symbolic::analyse` builds them; `x` and `work` hold at least n entries
+        // (asserted above).
         // Forward: row k of L (gathered), the permutation read on the way.
         for k in 0..n {
             let row = &self.lrow[lptr[k]..lptr[k + 1]];
-            let (mut a0, mut a1) = (x[perm[k]], T::zero());
-            let mut it = row.chunks_exact(2);
-            for pair in &mut it {
-                a0 -= pair[0].1 * work[pair[0].0 as usize];
-                a1 -= pair[1].1 * work[pair[1].0 as usize];
+            let mut a = unsafe { *x.get_unchecked(perm[k]) };
+            for &(j, l) in row {
+                a -= l * unsafe { *work.get_unchecked(j as usize) };
             }
-            for &(j, l) in it.remainder() {
-                a0 -= l * work[j as usize];
-            }
-            work[k] = a0 + a1;
+            unsafe { *work.get_unchecked_mut(k) = a };
         }
         // Backward: row k of U, written back through the permutation on the way.
         for k in (0..n).rev() {
-            let col = &self.pack[ptr[k]..ptr[k + 1]];
-            // Two partial sums: the adds of a long row do not wait on each other.
-            let (mut a0, mut a1) = (work[k], T::zero());
-            let mut it = col.chunks_exact(2);
-            for pair in &mut it {
-                a0 -= pair[0].2 * work[pair[0].0 as usize];
-                a1 -= pair[1].2 * work[pair[1].0 as usize];
+            let row = &self.urow[ptr[k]..ptr[k + 1]];
+            let mut a = unsafe { *work.get_unchecked(k) };
+            for &(j, u) in row {
+                a -= u * unsafe { *work.get_unchecked(j as usize) };
             }
-            for &(j, _, u) in it.remainder() {
-                a0 -= u * work[j as usize];
+            let y = a * self.inv_diag[k];
+            unsafe {
+                *work.get_unchecked_mut(k) = y;
+                *x.get_unchecked_mut(perm[k]) = y;
             }
-            let y = (a0 + a1) * self.inv_diag[k];
-            work[k] = y;
-            x[perm[k]] = y;
         }
     }
 

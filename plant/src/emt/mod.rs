@@ -344,6 +344,27 @@ fn dense_pays(n: usize, nnz_l: usize) -> bool {
 /// `out = inv b` with `inv` column-major of order `b.len()`: a sum of scaled columns
 /// (an axpy per column, which vectorises without reassociating a dot product).
 fn dense_solve(inv: &[f64], b: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2 (checked at run time just above).
+            unsafe { dense_solve_avx2(inv, b, out) };
+            return;
+        }
+    }
+    dense_solve_generic(inv, b, out);
+}
+
+/// [`dense_solve_generic`] compiled for AVX2 (four products per instruction instead
+/// of two; the same operations in the same order, so the same result).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dense_solve_avx2(inv: &[f64], b: &[f64], out: &mut [f64]) {
+    dense_solve_generic(inv, b, out);
+}
+
+#[inline(always)]
+fn dense_solve_generic(inv: &[f64], b: &[f64], out: &mut [f64]) {
     let n = b.len();
     out.iter_mut().for_each(|x| *x = 0.0);
     for (col, &bj) in inv.chunks_exact(n).zip(b) {
