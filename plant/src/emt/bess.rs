@@ -68,6 +68,13 @@
 //! [`crate::emt::build`] with the ideal BESS source left out and this BESS in its place,
 //! initialised from the phasor solution.
 //!
+//! Its loads and PV have breakers (unless [`NetworkOptions::no_breakers`]):
+//! [`BessEmtPlant::open_loads`] / [`BessEmtPlant::close_loads`] by network load name
+//! (any load model), [`BessEmtPlant::open_pv`] / [`BessEmtPlant::close_pv`], each pole
+//! interrupting at its current zero ([`crate::emt::loads`],
+//! [`crate::emt::elements::ImpedanceLoad`], [`crate::emt::grid_following`]); the pole
+//! states are [`BessEmtPlant::load_poles_closed`] and [`BessEmtPlant::pv_poles_closed`].
+//!
 //! ```no_run
 //! use plant::bess::BessPlantSpec;
 //! use plant::emt::bess::{BessEmtPlant, EmtPlantOptions};
@@ -83,7 +90,7 @@ use super::control::{
     complex_signal_parts, power_alpha_beta, BessBase, Droop, Notch, Pi, Pr, Secondary,
     DEFAULT_SAMPLE_S,
 };
-use super::elements::ShuntCapacitance;
+use super::elements::{ImpedanceLoad, ShuntCapacitance};
 use super::grid_following::GridFollowingInverter;
 use super::inverter::{AveragedInverter, InverterParams};
 use super::loads::PowerLoads;
@@ -728,6 +735,15 @@ pub struct EmtPlantOptions {
     pub network: NetworkOptions,
 }
 
+/// Where a network load of the EMT plant is.
+#[derive(Debug, Clone, Copy)]
+enum LoadHandle {
+    /// In the controlled-load bank, by network index.
+    Bank(usize),
+    /// An impedance load component.
+    Impedance(ComponentId),
+}
+
 /// The EMT plant of a solved phasor plant (module docs).
 pub struct BessEmtPlant {
     /// The simulation.
@@ -874,6 +890,168 @@ impl BessEmtPlant {
                 "not a controlled load of this plant",
             ))
         }
+    }
+
+    /// Where the network load `name` (`name` or `Load.name`, case-insensitive) went.
+    fn find_load(&self, name: &str) -> Result<LoadHandle, EmtError> {
+        let unknown = || EmtError::bad(name, "no such load in this EMT plant");
+        let lower = name.to_ascii_lowercase();
+        let bare = lower.strip_prefix("load.").unwrap_or(&lower);
+        if let Some(index) = self
+            .map
+            .power_loads
+            .and_then(|id| self.sim.component::<PowerLoads>(id))
+            .and_then(|b| b.index_of(bare))
+        {
+            return Ok(LoadHandle::Bank(index));
+        }
+        let full = format!("load.{bare}");
+        self.map
+            .loads
+            .iter()
+            .filter(|(_, id)| Some(*id) != self.map.power_loads)
+            .find(|(_, id)| {
+                self.sim
+                    .component_dyn(*id)
+                    .name()
+                    .eq_ignore_ascii_case(&full)
+            })
+            .map(|&(_, id)| LoadHandle::Impedance(id))
+            .ok_or_else(unknown)
+    }
+
+    fn operate_loads<S: AsRef<str>>(&mut self, names: &[S], close: bool) -> Result<(), EmtError> {
+        let handles = names
+            .iter()
+            .map(|n| self.find_load(n.as_ref()))
+            .collect::<Result<Vec<_>, _>>()?;
+        for (h, n) in handles.into_iter().zip(names) {
+            let ok = match h {
+                LoadHandle::Bank(index) => {
+                    let id = self.map.power_loads.expect("the load bank");
+                    let b = self
+                        .sim
+                        .component_mut::<PowerLoads>(id)
+                        .expect("the load bank");
+                    if close {
+                        b.close(index)
+                    } else {
+                        b.trip(index)
+                    }
+                }
+                LoadHandle::Impedance(id) => {
+                    let l = self
+                        .sim
+                        .component_mut::<ImpedanceLoad>(id)
+                        .expect("an impedance load");
+                    if close {
+                        l.close()
+                    } else {
+                        l.trip()
+                    }
+                }
+            };
+            if !ok {
+                return Err(EmtError::bad(
+                    n.as_ref(),
+                    "the load has no breaker (built with no_breakers)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Trips the breakers of the network loads `names` (`name` or `Load.name`,
+    /// case-insensitive; any load model): each pole opens at its next current zero
+    /// ([`crate::emt::loads`], [`ImpedanceLoad`]). An unknown name is an
+    /// [`EmtError::BadParameter`] naming it, and then no breaker operates.
+    pub fn open_loads<S: AsRef<str>>(&mut self, names: &[S]) -> Result<(), EmtError> {
+        self.operate_loads(names, false)
+    }
+
+    /// Recloses the breakers of the network loads `names` at the next step (the current
+    /// restarts from zero and rebuilds with the load's dynamics; see
+    /// [`crate::emt::loads`] and [`ImpedanceLoad`]).
+    pub fn close_loads<S: AsRef<str>>(&mut self, names: &[S]) -> Result<(), EmtError> {
+        self.operate_loads(names, true)
+    }
+
+    /// Breaker pole states of network load `name` (true = closed), one per branch (wye
+    /// phase or delta leg).
+    pub fn load_poles_closed(&self, name: &str) -> Result<Vec<bool>, EmtError> {
+        Ok(match self.find_load(name)? {
+            LoadHandle::Bank(index) => self
+                .map
+                .power_loads
+                .and_then(|id| self.sim.component::<PowerLoads>(id))
+                .and_then(|b| b.poles_closed(index))
+                .expect("a load of the bank"),
+            LoadHandle::Impedance(id) => self
+                .sim
+                .component::<ImpedanceLoad>(id)
+                .expect("an impedance load")
+                .poles_closed(),
+        })
+    }
+
+    /// Instantaneous branch currents of network load `name` at the present state, A.
+    pub fn load_currents_a(&self, name: &str) -> Result<Vec<f64>, EmtError> {
+        let v = self.sim.voltages();
+        Ok(match self.find_load(name)? {
+            LoadHandle::Bank(index) => self
+                .map
+                .power_loads
+                .and_then(|id| self.sim.component::<PowerLoads>(id))
+                .and_then(|b| b.branch_currents_a(index, v))
+                .expect("a load of the bank"),
+            LoadHandle::Impedance(id) => self
+                .sim
+                .component::<ImpedanceLoad>(id)
+                .expect("an impedance load")
+                .branch_currents_a(v),
+        })
+    }
+
+    fn pv_mut(&mut self) -> Result<&mut GridFollowingInverter, EmtError> {
+        let id = self
+            .pv
+            .ok_or_else(|| EmtError::bad(names::PV, "the plant has no PV"))?;
+        Ok(self
+            .sim
+            .component_mut::<GridFollowingInverter>(id)
+            .expect("the PV component"))
+    }
+
+    /// The PV inverter, if the plant has one.
+    pub fn pv(&self) -> Option<&GridFollowingInverter> {
+        self.pv
+            .and_then(|id| self.sim.component::<GridFollowingInverter>(id))
+    }
+
+    /// Trips the PV's breaker: each pole at its current zero (see
+    /// [`crate::emt::grid_following`]).
+    pub fn open_pv(&mut self) -> Result<(), EmtError> {
+        if self.pv_mut()?.trip() {
+            Ok(())
+        } else {
+            Err(EmtError::bad(names::PV, "the PV has no breaker"))
+        }
+    }
+
+    /// Recloses the PV's breaker at the next step (the current ramps from zero).
+    pub fn close_pv(&mut self) -> Result<(), EmtError> {
+        if self.pv_mut()?.close() {
+            Ok(())
+        } else {
+            Err(EmtError::bad(names::PV, "the PV has no breaker"))
+        }
+    }
+
+    /// The PV breaker's pole states, phases a, b, c (true = closed).
+    pub fn pv_poles_closed(&self) -> Result<[bool; 3], EmtError> {
+        self.pv()
+            .map(|p| p.poles_closed())
+            .ok_or_else(|| EmtError::bad(names::PV, "the plant has no PV"))
     }
 
     /// Sets the PV plant's output, VA.

@@ -26,6 +26,11 @@
 //! - `CurrentInverter`: a [`GridFollowingInverter`] (PLL-synchronised balanced current
 //!   source).
 //!
+//! Loads and grid-following inverters have breakers (the controlled loads' per load in
+//! the [`PowerLoads`] bank, [`ImpedanceLoad`] per load, [`GridFollowingInverter`] per
+//! inverter: each pole interrupts at its current zero) unless
+//! [`NetworkOptions::no_breakers`]; a breaker costs the engine nothing until it operates.
+//!
 //! Elements named in [`NetworkOptions::exclude`] (`Class.name`) are left out, e.g. the
 //! phasor model's ideal BESS source that [`super::bess`] replaces by the inverter.
 //!
@@ -85,6 +90,9 @@ pub struct NetworkOptions {
     pub per_line_shunts: bool,
     /// Keep every line (and line shunt) a component of its own instead of the banks.
     pub no_banks: bool,
+    /// Build loads and grid-following inverters without breakers (they then never
+    /// report discontinuities and cannot be tripped).
+    pub no_breakers: bool,
 }
 
 /// Which component each network element became: (index in the network's list, id).
@@ -294,6 +302,7 @@ impl Circuit {
             map.line_shunts.push(self.add(c_bank));
         }
         let mut bank = PowerLoads::new("PowerLoads", f, opts.power_loads)?;
+        bank.set_breakers(!opts.no_breakers);
         let mut in_bank = Vec::new();
         for (i, ld) in net
             .loads
@@ -314,7 +323,8 @@ impl Circuit {
                 bank.add_load(i, ld, &nodes, mult)?;
                 in_bank.push(i);
             } else {
-                let l = ImpedanceLoad::from_load(ld, &nodes, mult, f)?;
+                let mut l = ImpedanceLoad::from_load(ld, &nodes, mult, f)?;
+                l.set_breakers(!opts.no_breakers);
                 map.loads.push((i, self.add(l)));
             }
         }
@@ -352,7 +362,13 @@ impl Circuit {
             .filter(|(_, v)| v.enabled && keep("currentinverter", &v.name))
         {
             let nodes = nodes_of(self, &inv.bus1.bus, &inv.bus1.nodes);
-            let c = GridFollowingInverter::from_inverter(inv, &nodes, f, opts.grid_following)?;
+            let mut c = GridFollowingInverter::from_inverter(inv, &nodes, f, opts.grid_following)?;
+            let v_rated = net
+                .bus_kv_base
+                .get(&inv.bus1.bus.to_ascii_lowercase())
+                .map_or(0.0, |kv| kv * 1e3 / 3f64.sqrt());
+            c.set_rating(inv.rating_va, v_rated);
+            c.set_breakers(!opts.no_breakers);
             map.inverters.push((i, self.add(c)));
         }
         Ok(map)

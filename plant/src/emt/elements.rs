@@ -1191,17 +1191,66 @@ pub(crate) fn branch_pairs(
         .collect())
 }
 
+/// One branch of an [`ImpedanceLoad`]: `G || L` or `G || C` between `hi` and `lo`, and
+/// its breaker pole.
+#[derive(Debug, Clone)]
+struct ZBranch {
+    hi: usize,
+    lo: usize,
+    /// Conductance, S.
+    g_s: f64,
+    l: Option<RlPort>,
+    c: Option<CPort>,
+    /// Capacitance, F (to rebuild the port at zero charge).
+    c_f: f64,
+    closed: bool,
+    tripping: bool,
+    closing: bool,
+    zero_seen: bool,
+    /// Branch current at the last step of a pending trip, A (NaN: none yet).
+    i_last_a: f64,
+}
+
+impl ZBranch {
+    /// Branch current `hi -> lo` at the last solution `v`, A (zero when open).
+    fn current(&self, v: &[f64]) -> f64 {
+        if !self.closed {
+            return 0.0;
+        }
+        self.g_s * (v[self.hi] - v[self.lo])
+            + self.l.as_ref().map_or(0.0, |p| p.currents()[0])
+            + self.c.as_ref().map_or(0.0, |p| p.currents()[0])
+    }
+}
+
 /// A constant-impedance load: per branch (wye phase or delta leg) the admittance
 /// `G - jB = S*/V_b^2` at rated branch voltage `V_b`, as a conductance `G = P/V_b^2` in
 /// parallel with an inductance `L = V_b^2/(w Q)` (Q > 0) or a capacitance
 /// `C = -Q/(w V_b^2)` (Q < 0), `w` the base angular frequency. At that frequency it
 /// draws exactly what the phasor model's rated-voltage admittance draws.
+///
+/// # Breaker
+///
+/// Each branch is a breaker pole ([`ImpedanceLoad::trip`], [`ImpedanceLoad::close`]),
+/// as for the controlled loads ([`super::loads`]): on a trip each pole opens at the first
+/// step after its branch current (`G v + i_L + i_C`) changes sign or is zero; an open
+/// branch has nothing in the matrix and carries exactly no current. The load side is not
+/// modelled once disconnected: the branch's inductor current and capacitor charge are
+/// dropped at the opening (their energy would be dissipated in the load's own `G`,
+/// invisible to the network), so a reclosing ([`ImpedanceLoad::close`], at the next
+/// step) switches the uncharged impedance onto the bus (the conductance draws `G v` at
+/// once, an inductance from zero current, a capacitance its inrush). Each operation is
+/// a discontinuity (refactor and damping). [`Component::can_switch`] is true unless
+/// [`ImpedanceLoad::set_breakers`] turned the breaker off; with nothing pending the
+/// engine's question costs one flag test.
 #[derive(Debug, Clone)]
 pub struct ImpedanceLoad {
     name: String,
-    g: Option<GPort>,
-    l: Option<RlPort>,
-    c: Option<CPort>,
+    branches: Vec<ZBranch>,
+    breakers: bool,
+    pending: bool,
+    h: f64,
+    rule: Rule,
 }
 
 impl ImpedanceLoad {
@@ -1233,42 +1282,108 @@ impl ImpedanceLoad {
         v_branch: f64,
         frequency_hz: f64,
     ) -> Result<Self, EmtError> {
-        let n = pairs.len();
         let w = 2.0 * PI * frequency_hz;
-        let nodes: Vec<usize> = pairs
-            .iter()
-            .map(|p| p.0)
-            .chain(pairs.iter().map(|p| p.1))
-            .collect();
-        let k = series_incidence(n);
+        let k = series_incidence(1);
         let v2 = v_branch * v_branch;
         let bad = || EmtError::bad(name, "non-finite load parameters");
-        let g = (s_branch.re != 0.0)
-            .then(|| GPort::new(nodes.clone(), k.clone(), diag(&vec![s_branch.re / v2; n])))
-            .map(|p| p.ok_or_else(bad))
-            .transpose()?;
+        let g_s = s_branch.re / v2;
         let q = s_branch.im;
-        let l = (q > 0.0)
-            .then(|| {
-                RlPort::new(
-                    nodes.clone(),
-                    k.clone(),
-                    vec![0.0; n * n],
-                    diag(&vec![v2 / (w * q); n]),
-                )
-            })
-            .map(|p| p.ok_or_else(bad))
-            .transpose()?;
-        let c = (q < 0.0)
-            .then(|| CPort::new(nodes.clone(), k.clone(), diag(&vec![-q / (w * v2); n])))
-            .map(|p| p.ok_or_else(bad))
-            .transpose()?;
+        let c_f = if q < 0.0 { -q / (w * v2) } else { 0.0 };
+        if !(g_s.is_finite() && c_f.is_finite()) {
+            return Err(bad());
+        }
+        let mut branches = Vec::with_capacity(pairs.len());
+        for &(hi, lo) in pairs {
+            let l = (q > 0.0)
+                .then(|| RlPort::new(vec![hi, lo], k.clone(), vec![0.0], vec![v2 / (w * q)]))
+                .map(|p| p.ok_or_else(bad))
+                .transpose()?;
+            let c = (q < 0.0)
+                .then(|| CPort::new(vec![hi, lo], k.clone(), vec![c_f]))
+                .map(|p| p.ok_or_else(bad))
+                .transpose()?;
+            branches.push(ZBranch {
+                hi,
+                lo,
+                g_s,
+                l,
+                c,
+                c_f,
+                closed: true,
+                tripping: false,
+                closing: false,
+                zero_seen: false,
+                i_last_a: f64::NAN,
+            });
+        }
         Ok(Self {
             name: name.into(),
-            g,
-            l,
-            c,
+            branches,
+            breakers: true,
+            pending: false,
+            h: 0.0,
+            rule: Rule::Trapezoidal,
         })
+    }
+
+    /// With (`true`, the default) or without a breaker; set before the circuit is
+    /// simulated (the engine asks switching components once, at its construction).
+    pub fn set_breakers(&mut self, on: bool) {
+        self.breakers = on;
+    }
+
+    /// True when the load has a breaker.
+    pub fn has_breakers(&self) -> bool {
+        self.breakers
+    }
+
+    /// Opens every pole at its next current zero; false without a breaker.
+    pub fn trip(&mut self) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        for b in &mut self.branches {
+            b.closing = false;
+            if !b.closed {
+                continue;
+            }
+            if b.g_s == 0.0 && b.l.is_none() && b.c.is_none() {
+                // A branch of zero admittance carries nothing: it opens now.
+                b.closed = false;
+                continue;
+            }
+            b.tripping = true;
+            b.zero_seen = false;
+            b.i_last_a = f64::NAN;
+            self.pending = true;
+        }
+        true
+    }
+
+    /// Recloses every pole at the next step (cancels a pending trip); false without a
+    /// breaker.
+    pub fn close(&mut self) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        for b in &mut self.branches {
+            b.tripping = false;
+            if !b.closed {
+                b.closing = true;
+                self.pending = true;
+            }
+        }
+        true
+    }
+
+    /// Pole states (true = closed), one per branch.
+    pub fn poles_closed(&self) -> Vec<bool> {
+        self.branches.iter().map(|b| b.closed).collect()
+    }
+
+    /// Branch currents `hi -> lo` at the last solution `v`, A.
+    pub fn branch_currents_a(&self, v: &[f64]) -> Vec<f64> {
+        self.branches.iter().map(|b| b.current(v)).collect()
     }
 }
 
@@ -1277,66 +1392,129 @@ impl Component for ImpedanceLoad {
         &self.name
     }
     fn set_step(&mut self, h: f64, rule: Rule) -> Result<(), EmtError> {
-        if let Some(l) = &mut self.l {
-            l.set_step(h, rule)
-                .ok_or_else(|| EmtError::bad(&self.name, "singular inductance"))?;
-        }
-        if let Some(c) = &mut self.c {
-            c.set_step(h, rule);
+        self.h = h;
+        self.rule = rule;
+        for b in &mut self.branches {
+            if let Some(l) = &mut b.l {
+                l.set_step(h, rule)
+                    .ok_or_else(|| EmtError::bad(&self.name, "singular inductance"))?;
+            }
+            if let Some(c) = &mut b.c {
+                c.set_step(h, rule);
+            }
         }
         Ok(())
     }
     fn stamp_matrix(&self, g: &mut Triplets<f64>) {
-        if let Some(p) = &self.g {
-            p.stamp_matrix(g);
-        }
-        if let Some(p) = &self.l {
-            p.stamp_matrix(g);
-        }
-        if let Some(p) = &self.c {
-            p.stamp_matrix(g);
+        for b in self.branches.iter().filter(|b| b.closed) {
+            if b.g_s != 0.0 {
+                g.push(b.hi, b.hi, b.g_s);
+                g.push(b.lo, b.lo, b.g_s);
+                g.push(b.hi, b.lo, -b.g_s);
+                g.push(b.lo, b.hi, -b.g_s);
+            }
+            if let Some(p) = &b.l {
+                p.stamp_matrix(g);
+            }
+            if let Some(p) = &b.c {
+                p.stamp_matrix(g);
+            }
         }
     }
     fn stamp_rhs(&self, _t: f64, rhs: &mut [f64]) {
-        if let Some(p) = &self.l {
-            p.stamp_rhs(rhs);
-        }
-        if let Some(p) = &self.c {
-            p.stamp_rhs(rhs);
+        for b in self.branches.iter().filter(|b| b.closed) {
+            if let Some(p) = &b.l {
+                p.stamp_rhs(rhs);
+            }
+            if let Some(p) = &b.c {
+                p.stamp_rhs(rhs);
+            }
         }
     }
     fn update(&mut self, _t: f64, v: &[f64]) {
-        if let Some(p) = &mut self.l {
-            p.update(v);
+        for b in self.branches.iter_mut().filter(|b| b.closed) {
+            if let Some(p) = &mut b.l {
+                p.update(v);
+            }
+            if let Some(p) = &mut b.c {
+                p.update(v);
+            }
         }
-        if let Some(p) = &mut self.c {
-            p.update(v);
+        if self.pending {
+            for b in self.branches.iter_mut().filter(|b| b.tripping) {
+                let i = b.current(v);
+                if !b.i_last_a.is_nan() && (i == 0.0 || i.signum() != b.i_last_a.signum()) {
+                    b.zero_seen = true;
+                }
+                b.i_last_a = i;
+            }
         }
     }
     fn set_state_from_phasor(&mut self, v: &[Complex64], f: f64, t: f64) -> Result<(), EmtError> {
         let w = 2.0 * PI * f;
-        if let Some(p) = &mut self.l {
-            p.set_phasor_state(v, None, w, t)
-                .ok_or_else(|| EmtError::bad(&self.name, "singular inductance"))?;
-        }
-        if let Some(p) = &mut self.c {
-            p.set_phasor_state(v, w, t);
+        for b in self.branches.iter_mut().filter(|b| b.closed) {
+            if let Some(p) = &mut b.l {
+                p.set_phasor_state(v, None, w, t)
+                    .ok_or_else(|| EmtError::bad(&self.name, "singular inductance"))?;
+            }
+            if let Some(p) = &mut b.c {
+                p.set_phasor_state(v, w, t);
+            }
         }
         Ok(())
     }
+    fn can_switch(&self) -> bool {
+        self.breakers
+    }
+    fn discontinuity(&mut self, _t: f64) -> bool {
+        if !self.pending {
+            return false;
+        }
+        let mut changed = false;
+        let mut still = false;
+        let (h, rule) = (self.h, self.rule);
+        for b in &mut self.branches {
+            if b.tripping && b.zero_seen {
+                b.tripping = false;
+                b.closed = false;
+                // The disconnected load side is dropped: zero current and charge.
+                if let Some(p) = &mut b.l {
+                    p.set_state(&[0.0], &[0.0]);
+                }
+                if let Some(p) = &mut b.c {
+                    if let Some(mut fresh) =
+                        CPort::new(vec![b.hi, b.lo], series_incidence(1), vec![b.c_f])
+                    {
+                        fresh.set_step(h, rule);
+                        *p = fresh;
+                    }
+                }
+                changed = true;
+            } else if b.closing {
+                b.closing = false;
+                b.closed = true;
+                changed = true;
+            }
+            still |= b.tripping || b.closing;
+        }
+        self.pending = still;
+        changed
+    }
     fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
-        if let Some(p) = &self.g {
-            p.nodal_currents(v, out);
-        }
-        if let Some(p) = &self.l {
-            p.nodal_currents(out);
-        }
-        if let Some(p) = &self.c {
-            p.nodal_currents(out);
+        for b in &self.branches {
+            let i = b.current(v);
+            out.push((b.hi, i));
+            out.push((b.lo, -i));
         }
     }
     fn stored_energy(&self) -> f64 {
-        self.l.as_ref().map_or(0.0, |p| p.energy()) + self.c.as_ref().map_or(0.0, |p| p.energy())
+        self.branches
+            .iter()
+            .filter(|b| b.closed)
+            .map(|b| {
+                b.l.as_ref().map_or(0.0, |p| p.energy()) + b.c.as_ref().map_or(0.0, |p| p.energy())
+            })
+            .sum()
     }
     impl_any!();
 }

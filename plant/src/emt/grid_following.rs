@@ -37,9 +37,44 @@
 //! voltage, so the injected currents are the balanced positive-sequence set
 //! `I1 = conj(S / (3 V1))` of the phasor model whatever the voltage unbalance.
 //!
+//! # Current limit
+//!
+//! The current reference saturates in magnitude: `|i*_dq| <= i_max`, with
+//! `i_max = i_max_pu * sqrt(2) S_rated / (3 V_rated)` (peak A;
+//! [`GridFollowingParams::i_max_pu`], default 1.1 pu of the rated current, the rating at
+//! rated phase voltage `V_rated`, RMS). `S_rated` is the network's inverter rating
+//! ([`GridFollowingInverter::set_rating`]); `V_rated` is the bus base when the network
+//! gives one, otherwise the positive-sequence voltage magnitude of the first phasor
+//! initialisation. Without a rating the current is not limited. The initial state is
+//! limited the same way.
+//!
+//! # Breaker
+//!
+//! A three-pole breaker at the terminals ([`GridFollowingInverter::trip`],
+//! [`GridFollowingInverter::close`]). On a trip each pole opens at the first step after
+//! its current changes sign (or is zero), then carries exactly zero. The source is
+//! three-wire: once one pole (`a`) is open the two others carry equal and opposite
+//! currents. The model: the inverter keeps controlling its current, and the injected
+//! currents are the reference set projected on what the remaining poles can carry,
+//! `i_b = -i_c = (i*_b - i*_c)/2` (the least-squares projection, i.e. the line-line
+//! component `i*_b - i*_c` of the controlled currents). At the opening instant
+//! `i*_a = 0`, so `i*_b = -i*_c` and the projection equals the reference: the currents
+//! are continuous. The line-line current is in quadrature with `i_a`, so the two last
+//! poles reach their common current zero a quarter cycle later and open together: every
+//! pole is open within three quarters of a cycle of the trip (half a cycle for the first
+//! zero, a quarter for the line-line current). Each pole operation is reported as a
+//! discontinuity (the current's waveform has a kink; the engine damps it).
+//!
+//! While the breaker is fully open the current loop is blocked (`i_dq = 0`), while the
+//! PLL and the voltage filter keep tracking the grid-side voltage (as an inverter
+//! synchronises to the grid before closing its AC breaker). A reclosing (at the next
+//! step) restarts the current from zero: `i_dq` ramps to the reference with the current
+//! loop's time constant, in the PLL's frame.
+//!
 //! ```
 //! use plant::emt::grid_following::GridFollowingParams;
 //! assert_eq!(GridFollowingParams::default().pll_fn_hz, 20.0);
+//! assert_eq!(GridFollowingParams::default().i_max_pu, 1.1);
 //! ```
 
 use super::control::{complex_signal_parts, small_cos_sin, LowPass, Notch, Pi};
@@ -68,6 +103,8 @@ pub struct GridFollowingParams {
     pub voltage_filter_hz: f64,
     /// Control sample time, s (a multiple of the EMT step).
     pub sample_s: f64,
+    /// Current limit, pu of the rated current (rating at rated voltage).
+    pub i_max_pu: f64,
 }
 
 impl Default for GridFollowingParams {
@@ -79,6 +116,7 @@ impl Default for GridFollowingParams {
             tau_s: 2e-3,
             voltage_filter_hz: 10.0,
             sample_s: 100e-6,
+            i_max_pu: 1.1,
         }
     }
 }
@@ -120,6 +158,24 @@ pub struct GridFollowingInverter {
     acc: [f64; 3],
     n_per: f64,
     mean_gain: f64,
+    /// Apparent-power rating, VA (0: no current limit).
+    rating_va: f64,
+    /// Rated phase voltage, RMS V (0: taken at the first phasor initialisation).
+    v_rated_v: f64,
+    /// The inverter has a breaker ([`Component::can_switch`]).
+    breakers: bool,
+    /// Breaker poles closed, phases a, b, c.
+    poles: [bool; 3],
+    /// Poles waiting for their current zero.
+    tripping: [bool; 3],
+    /// The current changed sign (or was zero) over the last step.
+    zero_seen: [bool; 3],
+    /// Pole currents at the last step of a pending trip, A (NaN: none yet).
+    i_last_a: [f64; 3],
+    /// A reclosing is pending.
+    closing: bool,
+    /// A breaker operation is pending.
+    pending: bool,
 }
 
 impl GridFollowingInverter {
@@ -188,7 +244,93 @@ impl GridFollowingInverter {
             acc: [0.0; 3],
             n_per: 1.0,
             mean_gain: 1.0,
+            rating_va: 0.0,
+            v_rated_v: 0.0,
+            breakers: true,
+            poles: [true; 3],
+            tripping: [false; 3],
+            zero_seen: [false; 3],
+            i_last_a: [f64::NAN; 3],
+            closing: false,
+            pending: false,
         })
+    }
+
+    /// Sets the rating (VA) and the rated phase voltage (RMS V; 0: the positive-sequence
+    /// magnitude of the first phasor initialisation) that define the current limit.
+    pub fn set_rating(&mut self, rating_va: f64, v_rated_phase_v: f64) {
+        self.rating_va = rating_va.max(0.0);
+        self.v_rated_v = v_rated_phase_v.max(0.0);
+    }
+
+    /// The current limit `i_max` on `|i_dq|`, peak A (infinite without a rating or before
+    /// the rated voltage is known).
+    pub fn current_limit_a(&self) -> f64 {
+        if self.rating_va > 0.0 && self.v_rated_v > 0.0 {
+            self.params.i_max_pu * SQRT_2 * self.rating_va / (3.0 * self.v_rated_v)
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// With (`true`, the default) or without a breaker; set before the circuit is
+    /// simulated.
+    pub fn set_breakers(&mut self, on: bool) {
+        self.breakers = on;
+    }
+
+    /// Opens the breaker, each pole at its current zero (module docs); false without a
+    /// breaker.
+    pub fn trip(&mut self) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        self.closing = false;
+        for k in 0..3 {
+            if self.poles[k] {
+                self.tripping[k] = true;
+                self.zero_seen[k] = false;
+                self.i_last_a[k] = f64::NAN;
+                self.pending = true;
+            }
+        }
+        true
+    }
+
+    /// Recloses every pole at the next step (cancels a pending trip); false without a
+    /// breaker.
+    pub fn close(&mut self) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        self.tripping = [false; 3];
+        if self.poles.iter().any(|p| !p) {
+            self.closing = true;
+            self.pending = true;
+        }
+        true
+    }
+
+    /// Breaker pole states, phases a, b, c (true = closed).
+    pub fn poles_closed(&self) -> [bool; 3] {
+        self.poles
+    }
+
+    /// Phase currents injected at the last solution, A.
+    pub fn phase_currents_a(&self) -> [f64; 3] {
+        self.currents_at(self.t_now)
+    }
+
+    /// The reference `conj(S / (1.5 v))` limited to [`Self::current_limit_a`].
+    fn limited_reference(&self, v: Complex64) -> Complex64 {
+        let target = (self.s_va / (v * 1.5)).conj();
+        let lim = self.current_limit_a();
+        let m = target.norm();
+        if m > lim {
+            target * (lim / m)
+        } else {
+            target
+        }
     }
 
     /// From a [`network::CurrentInverter`] whose three conductors land on `nodes`.
@@ -248,7 +390,23 @@ impl GridFollowingInverter {
         let (c, s) = (ck * dc - sk * ds, sk * dc + ck * ds);
         let a = i.re * c - i.im * s;
         let b = i.re * s + i.im * c;
-        inverse_clarke([a, b, 0.0])
+        let abc = inverse_clarke([a, b, 0.0]);
+        if self.poles == [true; 3] {
+            return abc;
+        }
+        // Three-wire: with one pole open the other two carry +-(i*_j - i*_l)/2; with two
+        // or three open, nothing.
+        match self.poles.iter().position(|p| !p) {
+            Some(k) if self.poles.iter().filter(|p| !**p).count() == 1 => {
+                let (j, l) = ((k + 1) % 3, (k + 2) % 3);
+                let x = 0.5 * (abc[j] - abc[l]);
+                let mut out = [0.0; 3];
+                out[j] = x;
+                out[l] = -x;
+                out
+            }
+            _ => [0.0; 3],
+        }
     }
 }
 
@@ -283,6 +441,16 @@ impl Component for GridFollowingInverter {
     }
     fn update(&mut self, t: f64, v: &[f64]) {
         self.t_now = t;
+        if self.pending && self.tripping.iter().any(|&x| x) {
+            let i = self.currents_at(t);
+            for k in (0..3).filter(|&k| self.tripping[k]) {
+                let last = self.i_last_a[k];
+                if !last.is_nan() && (i[k] == 0.0 || i[k].signum() != last.signum()) {
+                    self.zero_seen[k] = true;
+                }
+                self.i_last_a[k] = i[k];
+            }
+        }
         let vn = self.nodes.map(|n| v[n]);
         if t < self.next_sample - 0.25 * self.h {
             for k in 0..3 {
@@ -313,8 +481,12 @@ impl Component for GridFollowingInverter {
         // The ramp of the last interval ended at idq; the new one starts there, in the
         // new frame (the angle is continuous, so the current is too).
         self.idq_prev = self.idq;
-        if vf.norm_sqr() > 0.0 {
-            let target = (self.s_va / (vf * 1.5)).conj();
+        if self.poles == [false; 3] {
+            // Fully open: the current loop is blocked.
+            self.idq = Complex64::new(0.0, 0.0);
+            self.idq_prev = self.idq;
+        } else if vf.norm_sqr() > 0.0 {
+            let target = self.limited_reference(vf);
             self.idq += (target - self.idq) * self.alpha;
         }
         self.theta_k = th;
@@ -361,11 +533,62 @@ impl Component for GridFollowingInverter {
         self.vdq = a;
         self.lp_d.set(a.re);
         self.lp_q.set(a.im);
-        self.idq = (self.s_va / (a * 1.5)).conj();
+        if self.v_rated_v == 0.0 {
+            self.v_rated_v = v1.norm();
+        }
+        self.idq = if self.poles == [false; 3] {
+            Complex64::new(0.0, 0.0)
+        } else {
+            self.limited_reference(a)
+        };
         self.idq_prev = self.idq;
         self.v_last = vp.map(|x| instantaneous(x, self.w0, t));
         self.acc = [0.0; 3];
         Ok(())
+    }
+    fn can_switch(&self) -> bool {
+        self.breakers
+    }
+    fn discontinuity(&mut self, _t: f64) -> bool {
+        if !self.pending {
+            return false;
+        }
+        let mut changed = false;
+        if self.closing {
+            self.closing = false;
+            if self.poles == [false; 3] {
+                // The current restarts from zero.
+                self.idq = Complex64::new(0.0, 0.0);
+                self.idq_prev = self.idq;
+            }
+            self.poles = [true; 3];
+            changed = true;
+        } else {
+            let opening = [0, 1, 2].map(|k| self.tripping[k] && self.zero_seen[k]);
+            for k in (0..3).filter(|&k| opening[k]) {
+                self.poles[k] = false;
+                self.tripping[k] = false;
+            }
+            // A single pole left cannot carry current (three-wire): it opens with the
+            // others.
+            if self.poles.iter().filter(|&&p| p).count() == 1 {
+                self.poles = [false; 3];
+                self.tripping = [false; 3];
+            }
+            if opening.iter().any(|&x| x) {
+                changed = true;
+                // The remaining poles' currents change waveform: restart their zero
+                // detection from the next step.
+                for k in 0..3 {
+                    if self.tripping[k] {
+                        self.zero_seen[k] = false;
+                        self.i_last_a[k] = f64::NAN;
+                    }
+                }
+            }
+        }
+        self.pending = self.closing || self.tripping.iter().any(|&x| x);
+        changed
     }
     fn nodal_currents(&self, _v: &[f64], out: &mut Vec<(usize, f64)>) {
         let i = self.currents_at(self.t_now);

@@ -47,6 +47,27 @@
 //! approaches its target with time constant `tau` ([`PowerLoadParams::tau_s`], default
 //! 2 ms) behind the notch's settling (a few ms at the default `Q = 1`).
 //!
+//! # Breakers
+//!
+//! Each load has a breaker on all its branches (unless the bank is built without
+//! breakers, [`PowerLoads::set_breakers`]). [`PowerLoads::trip`] opens each pole (branch)
+//! at its own next current zero, as EMT tools model an AC breaker: the branch current
+//! `i = G_r v + sqrt(2) Re(J e^{j w0 t})` is evaluated at every step while a trip is
+//! pending, and a pole whose current changed sign (or is exactly zero) over the last step
+//! opens at the start of the next one (so the interrupted current is at most the change
+//! of current over one step). An open pole has no conductance in the matrix and no
+//! source current (exactly zero current); the opening is reported as a discontinuity, so
+//! the engine refactors and damps. While open, the pole's voltage estimator (`V~`, the
+//! notch) keeps running on the bus-side voltage and its tracking current `I` is held at
+//! zero. [`PowerLoads::close`] recloses every pole at the next step (a discontinuity:
+//! the conductance is stamped again) with `I = 0` and `J = -G_r V~`, so the branch
+//! current starts from zero (to the estimator's accuracy, `G_r (v - v~)`) and `I` rebuilds
+//! towards the load law with the time constant `tau`. A load built at zero power (shed in
+//! the phasor solution) has `G_r = 0`; it gets `G_r = |S|/V_base^2` from its set point
+//! when it recloses. A pole that carries identically no current (`G_r = 0`, no source
+//! current) opens at once. The engine asks the bank about discontinuities at every step;
+//! with no operation pending that is one flag test.
+//!
 //! The injection is evaluated at every EMT step from the held phasor (one `sin_cos` per
 //! sample for the whole bank, the rotor advanced between samples by a polynomial), so it
 //! is a smooth sinusoid between samples.
@@ -117,6 +138,16 @@ struct Branch {
     v_last: f64,
     /// Sum of the branch voltages at the steps strictly inside the sample interval, V.
     acc: f64,
+    /// Breaker pole closed.
+    closed: bool,
+    /// A trip is pending on this pole (it opens at its next current zero).
+    tripping: bool,
+    /// A reclosing is pending (at the next step).
+    closing: bool,
+    /// The current changed sign (or was zero) over the last step of a pending trip.
+    zero_seen: bool,
+    /// Branch current at the last step while a trip is pending, A (NaN: none yet).
+    i_last_a: f64,
 }
 
 impl Branch {
@@ -158,6 +189,12 @@ pub struct PowerLoads {
     /// from there by [`small_cos_sin`] at each step: one `sin_cos` per sample).
     t_k: f64,
     rot_k: (f64, f64),
+    /// The loads have breakers ([`Component::can_switch`]).
+    breakers: bool,
+    /// A breaker operation is pending (trip waiting for a current zero, or a reclosing).
+    pending: bool,
+    /// Time of the last solution, s.
+    t_now: f64,
 }
 
 impl PowerLoads {
@@ -188,7 +225,113 @@ impl PowerLoads {
             next_sample: params.sample_s,
             t_k: 0.0,
             rot_k: (1.0, 0.0),
+            breakers: true,
+            pending: false,
+            t_now: 0.0,
         })
+    }
+
+    /// Builds the bank with (`true`, the default) or without breakers; without them the
+    /// engine never asks the bank about discontinuities and [`PowerLoads::trip`] and
+    /// [`PowerLoads::close`] refuse. Set before the circuit is simulated.
+    pub fn set_breakers(&mut self, on: bool) {
+        self.breakers = on;
+    }
+
+    /// True when the loads have breakers.
+    pub fn has_breakers(&self) -> bool {
+        self.breakers
+    }
+
+    /// Network index of the load named `name` (`name` or `Load.name`, case-insensitive).
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        let want = name.to_ascii_lowercase();
+        let want = want.strip_prefix("load.").unwrap_or(&want);
+        self.members
+            .iter()
+            .find(|m| m.name[5..].eq_ignore_ascii_case(want))
+            .map(|m| m.index)
+    }
+
+    /// Opens the breaker of network load `index`: each pole at its next current zero (see
+    /// the module docs). Returns false when the load is not in the bank or the bank has
+    /// no breakers.
+    pub fn trip(&mut self, index: usize) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        let Some(m) = self.members.iter().find(|m| m.index == index) else {
+            return false;
+        };
+        for b in &mut self.branches[m.first..m.first + m.count] {
+            b.closing = false;
+            if !b.closed {
+                continue;
+            }
+            if b.g_r == 0.0 && b.j_prev == Complex64::new(0.0, 0.0) && b.j_next == b.j_prev {
+                // No current at all: the pole opens now, nothing changes in the circuit.
+                b.closed = false;
+                b.i = Complex64::new(0.0, 0.0);
+                continue;
+            }
+            b.tripping = true;
+            b.zero_seen = false;
+            b.i_last_a = f64::NAN;
+            self.pending = true;
+        }
+        true
+    }
+
+    /// Recloses every pole of network load `index` at the next step (see the module
+    /// docs; cancels a pending trip). Returns false when the load is not in the bank or
+    /// the bank has no breakers.
+    pub fn close(&mut self, index: usize) -> bool {
+        if !self.breakers {
+            return false;
+        }
+        let Some(m) = self.members.iter().find(|m| m.index == index) else {
+            return false;
+        };
+        for b in &mut self.branches[m.first..m.first + m.count] {
+            b.tripping = false;
+            if !b.closed {
+                b.closing = true;
+                self.pending = true;
+            }
+        }
+        true
+    }
+
+    /// Breaker pole states (true = closed) of network load `index`, one per branch.
+    pub fn poles_closed(&self, index: usize) -> Option<Vec<bool>> {
+        let m = self.members.iter().find(|m| m.index == index)?;
+        Some(
+            self.branches[m.first..m.first + m.count]
+                .iter()
+                .map(|b| b.closed)
+                .collect(),
+        )
+    }
+
+    /// Instantaneous branch currents of network load `index` at the last solution
+    /// (node voltages `v`), A, drawn from `hi` to `lo`: what the circuit carries.
+    pub fn branch_currents_a(&self, index: usize, v: &[f64]) -> Option<Vec<f64>> {
+        let m = self.members.iter().find(|m| m.index == index)?;
+        let (c, s, f) = self.source_phase(self.t_now);
+        Some(
+            self.branches[m.first..m.first + m.count]
+                .iter()
+                .map(|b| branch_current(b, c, s, f, v))
+                .collect(),
+        )
+    }
+
+    /// `(cos, sin)` of `w0 t` and the ramp fraction of the source at `t`.
+    #[inline]
+    fn source_phase(&self, t: f64) -> (f64, f64, f64) {
+        let (c, s) = self.rotor_at(t);
+        let f = ((t - self.t_k) / self.params.sample_s).clamp(0.0, 1.0);
+        (c, s, f)
     }
 
     /// Adds the network load `index` whose conductors land on `nodes` (wye: phases then
@@ -239,6 +382,11 @@ impl PowerLoads {
                 j_next: Complex64::new(0.0, 0.0),
                 v_last: 0.0,
                 acc: 0.0,
+                closed: true,
+                tripping: false,
+                closing: false,
+                zero_seen: false,
+                i_last_a: f64::NAN,
             });
         }
         self.members.push(Member {
@@ -319,11 +467,40 @@ impl PowerLoads {
         (c * dc - s * ds, s * dc + c * ds)
     }
 
+    /// While a trip is pending: marks the poles whose current changed sign (or is zero)
+    /// over the step ending at `t`.
+    fn watch_current_zeros(&mut self, t: f64, v: &[f64]) {
+        let (c, s, f) = self.source_phase(t);
+        for b in self.branches.iter_mut().filter(|b| b.tripping) {
+            let i = branch_current(b, c, s, f, v);
+            if !b.i_last_a.is_nan() && (i == 0.0 || i.signum() != b.i_last_a.signum()) {
+                b.zero_seen = true;
+            }
+            b.i_last_a = i;
+        }
+    }
+
     fn set_sample_time(&mut self, t: f64) {
         self.t_k = t;
         let (s, c) = (self.w0 * t).sin_cos();
         self.rot_k = (c, s);
     }
+}
+
+/// The source's instantaneous current, A, at rotor `(c, s)` and ramp fraction `f`.
+#[inline]
+fn source_current(b: &Branch, c: f64, s: f64, f: f64) -> f64 {
+    let j = b.j_prev + (b.j_next - b.j_prev) * f;
+    SQRT_2 * (j.re * c - j.im * s)
+}
+
+/// The branch current `G_r v + J(t)`, A (zero when the pole is open).
+#[inline]
+fn branch_current(b: &Branch, c: f64, s: f64, f: f64, v: &[f64]) -> f64 {
+    if !b.closed {
+        return 0.0;
+    }
+    b.g_r * (v[b.hi] - v[b.lo]) + source_current(b, c, s, f)
 }
 
 /// The trapezoidal mean over `n` intervals of `h`, centred, of `cos(w t)`, relative to
@@ -363,7 +540,7 @@ impl Component for PowerLoads {
         Ok(())
     }
     fn stamp_matrix(&self, g: &mut Triplets<f64>) {
-        for b in self.branches.iter().filter(|b| b.g_r > 0.0) {
+        for b in self.branches.iter().filter(|b| b.closed && b.g_r > 0.0) {
             g.push(b.hi, b.hi, b.g_r);
             g.push(b.lo, b.lo, b.g_r);
             g.push(b.hi, b.lo, -b.g_r);
@@ -371,16 +548,19 @@ impl Component for PowerLoads {
         }
     }
     fn stamp_rhs(&self, t: f64, rhs: &mut [f64]) {
-        let (c, s) = self.rotor_at(t);
-        let f = ((t - self.t_k) / self.params.sample_s).clamp(0.0, 1.0);
+        let (c, s, f) = self.source_phase(t);
+        // Open poles hold J = 0: no test needed here.
         for b in &self.branches {
-            let j = b.j_prev + (b.j_next - b.j_prev) * f;
-            let i = SQRT_2 * (j.re * c - j.im * s);
+            let i = source_current(b, c, s, f);
             rhs[b.hi] -= i;
             rhs[b.lo] += i;
         }
     }
     fn update(&mut self, t: f64, v: &[f64]) {
+        self.t_now = t;
+        if self.pending {
+            self.watch_current_zeros(t, v);
+        }
         if t < self.next_sample - 0.25 * self.h {
             for b in &mut self.branches {
                 b.acc += v[b.hi] - v[b.lo];
@@ -402,6 +582,13 @@ impl Component for PowerLoads {
             let d_im = -k * mean * s;
             b.v_hat = Complex64::new(b.n_re.step(d_re), b.n_im.step(d_im));
             b.v_f += (b.v_hat - b.v_f) * alpha;
+            if !b.closed {
+                // Open pole: the estimator runs on, the load draws nothing.
+                b.i = Complex64::new(0.0, 0.0);
+                b.j_prev = b.i;
+                b.j_next = b.i;
+                continue;
+            }
             let target = b.law(b.v_f);
             b.i += (target - b.i) * alpha;
             b.j_prev = b.j_next;
@@ -437,18 +624,55 @@ impl Component for PowerLoads {
             b.i = i;
             b.v_last = instantaneous(vp, self.w0, t);
             b.acc = 0.0;
-            b.j_next = i - vp * b.g_r;
+            if b.closed {
+                b.j_next = i - vp * b.g_r;
+            } else {
+                b.i = Complex64::new(0.0, 0.0);
+                b.j_next = b.i;
+            }
             b.j_prev = b.j_next;
         }
         Ok(())
+    }
+    fn can_switch(&self) -> bool {
+        self.breakers
+    }
+    fn discontinuity(&mut self, _t: f64) -> bool {
+        if !self.pending {
+            return false;
+        }
+        let mut changed = false;
+        let mut still = false;
+        for b in &mut self.branches {
+            if b.tripping && b.zero_seen {
+                b.tripping = false;
+                b.closed = false;
+                b.i = Complex64::new(0.0, 0.0);
+                b.j_prev = b.i;
+                b.j_next = b.i;
+                changed = true;
+            } else if b.closing {
+                b.closing = false;
+                b.closed = true;
+                if b.g_r == 0.0 {
+                    b.g_r = b.s.norm() / (b.vbase * b.vbase);
+                }
+                b.i = Complex64::new(0.0, 0.0);
+                b.j_next = -b.v_f * b.g_r;
+                b.j_prev = b.j_next;
+                changed = true;
+            }
+            still |= b.tripping || b.closing;
+        }
+        self.pending = still;
+        changed
     }
     fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
         // At the last sample instant (the source's ramp then starts at `j_prev`).
         let (c, s) = self.rot_k;
         let f = 0.0;
         for b in &self.branches {
-            let j = b.j_prev + (b.j_next - b.j_prev) * f;
-            let i = SQRT_2 * (j.re * c - j.im * s) + b.g_r * (v[b.hi] - v[b.lo]);
+            let i = branch_current(b, c, s, f, v);
             out.push((b.hi, i));
             out.push((b.lo, -i));
         }
