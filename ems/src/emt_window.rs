@@ -3,16 +3,24 @@
 //!
 //! At a dispatch step the EMT plant is built from the phasor plant solved at the
 //! operating point before the step (so it starts in steady state), the loads and the PV
-//! are stepped to the operating point after it (shed groups' loads off, the new load
-//! level, the PV set point), and the window is simulated at the EMT step (50 us, the
+//! are stepped to the operating point after it, and the window is simulated at the EMT step (50 us, the
 //! controls sampled at 100 us, the scenario's controller gains). Measured over the window
 //! after the first cycle, from sliding-cycle phasors ([`plant::emt::meter::CycleMeter`],
 //! a window of one nominal cycle): the droop frequency (extremes),
 //! the PCC VUF (paper definition), the PCC phase RMS voltages (pu of the PCC phase base)
 //! and the BESS per-phase |S| at the PCC.
 //!
-//! Loads the EMT model holds as impedances (constant-impedance loads) cannot be stepped;
-//! their number is reported in [`crate::verify::EmtRecord::model`].
+//! The step: a load that a fully shed group takes off (its power goes to zero) is
+//! disconnected by its breaker ([`BessEmtPlant::open_loads`]: each pole opens at its
+//! current zero, within half a cycle); a load that comes back from zero (its group
+//! restored) is reconnected by its breaker ([`BessEmtPlant::close_loads`], at the first
+//! step, its current rebuilding from zero with the load's time constant); other loads
+//! (the new load level, partly shed block groups) move to their new set points; the PV
+//! to its set point.
+//!
+//! Loads the EMT model holds as impedances (constant-impedance loads) can be shed by
+//! their breakers but not stepped nor restored from zero power; their number is reported
+//! in [`crate::verify::EmtRecord::model`].
 
 use crate::scenario::Scenario;
 use crate::verify::{EmtRecord, EmtRequest, EmtWindow};
@@ -74,8 +82,28 @@ impl EmtWindow for BessEmtWindow {
         let h = &req.plant.handles;
         let mut emt = BessEmtPlant::new(pf, h, &self.opts).map_err(|e| e.to_string())?;
         let mut held = 0;
+        let net = pf.network();
         for &(i, p, q) in &req.loads_after {
-            if emt.set_load_power(i, p, q).is_err() {
+            let name = net.loads[i].name.as_str();
+            let was_on = net.loads[i].p_w != 0.0 || net.loads[i].q_var != 0.0;
+            let is_on = p != 0.0 || q != 0.0;
+            if was_on && !is_on {
+                // Shed: its breaker opens, each pole at its current zero (the set point
+                // stays, so the breaker interrupts the load's actual current).
+                if emt.open_loads(&[name]).is_err() {
+                    held += 1;
+                }
+            } else if !was_on && is_on {
+                // Restored: the load was off in the solution (no current), so its breaker
+                // opens at once; with the new set point it recloses at the first step and
+                // the current rebuilds from zero with the load's time constant.
+                let ok = emt.open_loads(&[name]).is_ok() && emt.set_load_power(i, p, q).is_ok();
+                if ok {
+                    emt.close_loads(&[name]).map_err(|e| e.to_string())?;
+                } else {
+                    held += 1;
+                }
+            } else if emt.set_load_power(i, p, q).is_err() {
                 held += 1;
             }
         }
