@@ -1,6 +1,7 @@
 //! EMT steps per second of the BESS plant at 50 us, best of several runs (the minimum
 //! wall time is the least disturbed by other load on the machine):
-//! `cargo run --release -p plant --example emt_speed [repeats]`.
+//! `cargo run --release -p plant --example emt_speed [repeats]` (`EMT_SPEED_CASE=pcc`
+//! or `feeder` for one network only).
 //! The criterion benchmark (`cargo bench -p plant --bench emt -- plant_`) measures the
 //! same loops with statistics; this is for quick A/B comparisons of a change.
 
@@ -46,7 +47,11 @@ fn main() {
             2_000,
         ),
     ];
+    let only = std::env::var("EMT_SPEED_CASE").ok();
     for (name, mut case, steps) in cases {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
         realise_currents(&mut case, PAPER_BEFORE_PU, 1.0).expect("operating point");
         for scheme in InnerLoop::ALL {
             let mut o = EmtPlantOptions::default();
