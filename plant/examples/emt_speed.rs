@@ -56,6 +56,7 @@ fn main() {
         for scheme in InnerLoop::ALL {
             let mut o = EmtPlantOptions::default();
             o.control.scheme = scheme;
+            o.network.no_breakers = std::env::var("EMT_SPEED_NO_BREAKERS").is_ok();
             let mut emt = BessEmtPlant::from_case(&case, &o).expect("plant");
             emt.run_until(0.02).expect("run");
             let mut best = f64::INFINITY;
