@@ -136,8 +136,6 @@ struct Branch {
     j_next: Complex64,
     /// Branch voltage at the last sample, V.
     v_last: f64,
-    /// Sum of the branch voltages at the steps strictly inside the sample interval, V.
-    acc: f64,
     /// Breaker pole closed.
     closed: bool,
     /// A trip is pending on this pole (it opens at its next current zero).
@@ -159,6 +157,31 @@ impl Branch {
     }
 }
 
+/// What a step reads of a branch, contiguous and small (the branch record holds the
+/// estimator and breaker state the samples use): nodes, the sum of the branch voltages
+/// inside the sample interval, and the source's ramp `J(t) = j0 + dj (t - t_k)/T_s`.
+#[derive(Debug, Clone, Copy)]
+struct Src {
+    hi: usize,
+    lo: usize,
+    /// Sum of the branch voltages at the steps strictly inside the sample interval, V.
+    acc: f64,
+    j0: Complex64,
+    dj: Complex64,
+}
+
+impl Src {
+    fn of(b: &Branch, acc: f64) -> Self {
+        Self {
+            hi: b.hi,
+            lo: b.lo,
+            acc,
+            j0: b.j_prev,
+            dj: b.j_next - b.j_prev,
+        }
+    }
+}
+
 /// One load of the bank: its index in the network's list, its branches, phases and
 /// power multiplier.
 #[derive(Debug, Clone)]
@@ -176,6 +199,9 @@ struct Member {
 pub struct PowerLoads {
     name: String,
     branches: Vec<Branch>,
+    /// Per branch, what a step reads (kept equal to `branches` by [`PowerLoads::sync_src`]
+    /// after every change outside the sample).
+    src: Vec<Src>,
     members: Vec<Member>,
     params: PowerLoadParams,
     w0: f64,
@@ -215,6 +241,7 @@ impl PowerLoads {
         Ok(Self {
             name: name.into(),
             branches: Vec::new(),
+            src: Vec::new(),
             members: Vec::new(),
             params,
             w0: 2.0 * PI * frequency_hz,
@@ -381,7 +408,6 @@ impl PowerLoads {
                 j_prev: Complex64::new(0.0, 0.0),
                 j_next: Complex64::new(0.0, 0.0),
                 v_last: 0.0,
-                acc: 0.0,
                 closed: true,
                 tripping: false,
                 closing: false,
@@ -396,7 +422,22 @@ impl PowerLoads {
             count: self.branches.len() - first,
             mult,
         });
+        self.sync_src();
         Ok(())
+    }
+
+    /// Rebuilds the step's view of every branch from the branch records, keeping the
+    /// voltage sums of the sample interval in progress.
+    fn sync_src(&mut self) {
+        let acc: Vec<f64> = (0..self.branches.len())
+            .map(|k| self.src.get(k).map_or(0.0, |x| x.acc))
+            .collect();
+        self.src = self
+            .branches
+            .iter()
+            .zip(acc)
+            .map(|(b, a)| Src::of(b, a))
+            .collect();
     }
 
     /// Number of loads in the bank.
@@ -550,10 +591,11 @@ impl Component for PowerLoads {
     fn stamp_rhs(&self, t: f64, rhs: &mut [f64]) {
         let (c, s, f) = self.source_phase(t);
         // Open poles hold J = 0: no test needed here.
-        for b in &self.branches {
-            let i = source_current(b, c, s, f);
-            rhs[b.hi] -= i;
-            rhs[b.lo] += i;
+        for x in &self.src {
+            let j = x.j0 + x.dj * f;
+            let i = SQRT_2 * (j.re * c - j.im * s);
+            rhs[x.hi] -= i;
+            rhs[x.lo] += i;
         }
     }
     fn update(&mut self, t: f64, v: &[f64]) {
@@ -562,8 +604,8 @@ impl Component for PowerLoads {
             self.watch_current_zeros(t, v);
         }
         if t < self.next_sample - 0.25 * self.h {
-            for b in &mut self.branches {
-                b.acc += v[b.hi] - v[b.lo];
+            for x in &mut self.src {
+                x.acc += v[x.hi] - v[x.lo];
             }
             return;
         }
@@ -572,11 +614,10 @@ impl Component for PowerLoads {
         let (c, s) = self.rotor_at(t - 0.5 * self.params.sample_s);
         let k = SQRT_2 / (self.mean_gain * self.n_per);
         let alpha = self.alpha;
-        for b in &mut self.branches {
+        for (b, x) in self.branches.iter_mut().zip(&mut self.src) {
             let vn = v[b.hi] - v[b.lo];
-            let mean = 0.5 * (b.v_last + vn) + b.acc;
+            let mean = 0.5 * (b.v_last + vn) + x.acc;
             b.v_last = vn;
-            b.acc = 0.0;
             // sqrt(2) v_m e^{-j w0 t_mid} / F
             let d_re = k * mean * c;
             let d_im = -k * mean * s;
@@ -587,12 +628,13 @@ impl Component for PowerLoads {
                 b.i = Complex64::new(0.0, 0.0);
                 b.j_prev = b.i;
                 b.j_next = b.i;
-                continue;
+            } else {
+                let target = b.law(b.v_f);
+                b.i += (target - b.i) * alpha;
+                b.j_prev = b.j_next;
+                b.j_next = b.i - b.v_f * b.g_r;
             }
-            let target = b.law(b.v_f);
-            b.i += (target - b.i) * alpha;
-            b.j_prev = b.j_next;
-            b.j_next = b.i - b.v_f * b.g_r;
+            *x = Src::of(b, 0.0);
         }
     }
     fn set_time(&mut self, t: f64) {
@@ -623,7 +665,6 @@ impl Component for PowerLoads {
             b.v_f = vp;
             b.i = i;
             b.v_last = instantaneous(vp, self.w0, t);
-            b.acc = 0.0;
             if b.closed {
                 b.j_next = i - vp * b.g_r;
             } else {
@@ -632,6 +673,8 @@ impl Component for PowerLoads {
             }
             b.j_prev = b.j_next;
         }
+        self.src.iter_mut().for_each(|x| x.acc = 0.0);
+        self.sync_src();
         Ok(())
     }
     fn can_switch(&self) -> bool {
@@ -665,6 +708,9 @@ impl Component for PowerLoads {
             still |= b.tripping || b.closing;
         }
         self.pending = still;
+        if changed {
+            self.sync_src();
+        }
         changed
     }
     fn nodal_currents(&self, v: &[f64], out: &mut Vec<(usize, f64)>) {
