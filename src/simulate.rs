@@ -1,9 +1,15 @@
-//! `gfems simulate`: EMT runs of the scenario's plant. One event so far, `load-step`,
-//! the reference paper's control comparison (its Fig. 4): the BESS in-phase phase
-//! currents step at `--step-at` (default 1 s) from (0.1, 0.6, 0.3) pu to
-//! (-0.4, 0.2, -0.1) pu (negative: the BESS absorbs), made by stepping the loads and the
-//! PV at the PCC ([`plant::emt::load_step`]), with the alpha-beta PR (`srf`) and/or the
-//! dual dq PI (`rrf`) inner loops.
+//! `gfems simulate`: EMT runs of the scenario's plant, with the alpha-beta PR (`srf`)
+//! and/or the dual dq PI (`rrf`) inner loops, from the reference paper's operating point
+//! (BESS in-phase phase currents (0.1, 0.6, 0.3) pu). Events at `--step-at` (default
+//! 1 s):
+//!
+//! - `load-step`, the paper's control comparison (its Fig. 4): the currents step to
+//!   (-0.4, 0.2, -0.1) pu (negative: the BESS absorbs), made by stepping the loads and
+//!   the PV at the PCC ([`plant::emt::load_step`]);
+//! - `trip`: the breakers of the loads `--loads a,b,...` (network names) and, with
+//!   `--pv`, of the PV open, each pole at its next current zero (load shedding, loss of
+//!   the PV); `phasor_after` in metrics.json is the power flow without them, which the
+//!   EMT must settle on.
 //!
 //! Outputs in `--out`:
 //! - `waveforms.csv`: per scheme (`control` column) and every `--record-every-us`
@@ -46,8 +52,14 @@ pub struct SimulateArgs {
     #[arg(long)]
     scenario: PathBuf,
     /// The event to simulate.
-    #[arg(long, default_value = "load-step", value_parser = ["load-step"])]
+    #[arg(long, default_value = "load-step", value_parser = ["load-step", "trip"])]
     event: String,
+    /// `--event trip`: loads whose breakers open (network names, comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    loads: Vec<String>,
+    /// `--event trip`: the PV's breaker opens.
+    #[arg(long)]
+    pv: bool,
     /// Inner-loop scheme: alpha-beta PR (`srf`), dual dq PI with notches (`rrf`), or both.
     #[arg(long, default_value = "both", value_parser = ["srf", "rrf", "both"])]
     control: String,
@@ -80,9 +92,30 @@ pub enum NetworkChoice {
     Feeder,
 }
 
+/// The event, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// The paper's load step.
+    LoadStep,
+    /// Breakers open: these loads (network names) and, if true, the PV.
+    Trip(Vec<String>, bool),
+}
+
+impl Event {
+    /// Name in metrics.json.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Event::LoadStep => "load-step",
+            Event::Trip(..) => "trip",
+        }
+    }
+}
+
 /// Checked `gfems simulate` arguments.
 #[derive(Debug)]
 pub struct SimulateConfig {
+    /// The event.
+    pub event: Event,
     /// The scenario, read and checked.
     pub scenario: Scenario,
     /// Schemes to run, in order.
@@ -108,9 +141,27 @@ impl SimulateArgs {
             bail!("scenario file {} does not exist", self.scenario.display());
         }
         let scenario = Scenario::from_file(&self.scenario)?;
-        if self.event != "load-step" {
-            bail!("--event {}: only `load-step` is known", self.event);
-        }
+        let loads: Vec<String> = self
+            .loads
+            .iter()
+            .map(|l| l.trim().to_string())
+            .filter(|l| !l.is_empty())
+            .collect();
+        let event = match self.event.as_str() {
+            "load-step" => {
+                if !loads.is_empty() || self.pv {
+                    bail!("--loads and --pv go with --event trip");
+                }
+                Event::LoadStep
+            }
+            "trip" => {
+                if loads.is_empty() && !self.pv {
+                    bail!("--event trip needs --loads NAME[,NAME...] and/or --pv");
+                }
+                Event::Trip(loads, self.pv)
+            }
+            e => bail!("--event {e}: load-step or trip"),
+        };
         let schemes = match self.control.as_str() {
             "both" => InnerLoop::ALL.to_vec(),
             s => vec![InnerLoop::from_label(s).context("--control: srf, rrf or both")?],
@@ -147,6 +198,7 @@ impl SimulateArgs {
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("cannot create output directory {}", self.out.display()))?;
         Ok(SimulateConfig {
+            event,
             scenario,
             schemes,
             network,
@@ -207,11 +259,23 @@ fn operating_points(c: &SimulateConfig) -> Result<Points> {
     };
     let state_before = load_step::realise_currents(&mut case, PAPER_BEFORE_PU, 1.0)
         .context("the operating point before the step")?;
-    let mut after = case.clone();
-    let state_after = load_step::step_to(&mut after, PAPER_AFTER_PU, 1.0)
-        .context("the operating point after the step")?;
+    let (step, state_after) = match &c.event {
+        Event::LoadStep => {
+            let mut after = case.clone();
+            let state = load_step::step_to(&mut after, PAPER_AFTER_PU, 1.0)
+                .context("the operating point after the step")?;
+            (LoadStep::from_case(&after), state)
+        }
+        Event::Trip(loads, pv) => {
+            let step = LoadStep::trip(loads.clone(), *pv);
+            let (_, state) = step
+                .tripped_case(&case)
+                .context("the operating point after the trip")?;
+            (step, state)
+        }
+    };
     Ok(Points {
-        step: LoadStep::from_case(&after),
+        step,
         before: case,
         state_before,
         state_after,
@@ -234,12 +298,20 @@ pub fn run(c: SimulateConfig) -> Result<()> {
         NetworkChoice::Pcc => "pcc",
         NetworkChoice::Feeder => "feeder",
     };
+    let what = match &c.event {
+        Event::LoadStep => {
+            format!("BESS in-phase currents {PAPER_BEFORE_PU:?} -> {PAPER_AFTER_PU:?} pu")
+        }
+        Event::Trip(loads, pv) => format!(
+            "from {PAPER_BEFORE_PU:?} pu, breakers open: {}{}",
+            loads.join(", "),
+            if *pv { " + PV" } else { "" }
+        ),
+    };
     eprintln!(
-        "gfems: {} ({}), network {net_label}: BESS in-phase currents {:?} -> {:?} pu at t = {} s, {} s simulated at {} us",
+        "gfems: {} ({}), network {net_label}: {what} at t = {} s, {} s simulated at {} us",
         c.scenario.name,
         c.scenario.config_label(),
-        PAPER_BEFORE_PU,
-        PAPER_AFTER_PU,
         c.step_at_s,
         c.duration_s,
         DT_S * 1e6
@@ -277,7 +349,7 @@ pub fn run(c: SimulateConfig) -> Result<()> {
             }
         };
         let (samples, metrics) = load_step::run(&mut emt, &pts.step, &cfg, &mut progress)
-            .with_context(|| format!("simulating the load step ({label})"))?;
+            .with_context(|| format!("simulating the {} ({label})", c.event.label()))?;
         if tty && metrics.wall_s >= 1.0 {
             eprintln!();
         }
@@ -377,7 +449,15 @@ fn metrics_json(
         c.scenario.name.replace('"', "'")
     );
     let _ = writeln!(o, "  \"config\": \"{}\",", c.scenario.config_label());
-    let _ = writeln!(o, "  \"event\": \"load-step\",");
+    let _ = writeln!(o, "  \"event\": \"{}\",", c.event.label());
+    if let Event::Trip(loads, pv) = &c.event {
+        let names: Vec<String> = loads
+            .iter()
+            .map(|l| format!("\"{}\"", l.replace('"', "'")))
+            .collect();
+        let _ = writeln!(o, "  \"opened_loads\": [{}],", names.join(", "));
+        let _ = writeln!(o, "  \"opened_pv\": {pv},");
+    }
     let _ = writeln!(o, "  \"network\": \"{network}\",");
     let _ = writeln!(o, "  \"dt_s\": {},", num(DT_S));
     let _ = writeln!(o, "  \"control_sample_s\": {},", num(100e-6));
@@ -389,7 +469,9 @@ fn metrics_json(
     let _ = writeln!(o, "  \"duration_s\": {},", num(c.duration_s));
     let _ = writeln!(o, "  \"step_at_s\": {},", num(c.step_at_s));
     let _ = writeln!(o, "  \"currents_before_pu\": {},", arr(&PAPER_BEFORE_PU));
-    let _ = writeln!(o, "  \"currents_after_pu\": {},", arr(&PAPER_AFTER_PU));
+    if c.event == Event::LoadStep {
+        let _ = writeln!(o, "  \"currents_after_pu\": {},", arr(&PAPER_AFTER_PU));
+    }
     let _ = writeln!(o, "  \"v_base_v\": {},", num(v_base));
     let _ = writeln!(o, "  \"i_base_a\": {},", num(i_base));
     let _ = writeln!(

@@ -14,18 +14,37 @@ fn scenario(name: &str) -> std::path::PathBuf {
         .join(name)
 }
 
-#[test]
-fn simulate_load_step_writes_waveforms_metrics_and_plot() {
-    let dir = tempfile::tempdir().unwrap();
-    let o = gfems()
-        .args(["simulate", "--event", "load-step", "--control", "both"])
-        .args(["--network", "pcc", "--duration", "0.5", "--step-at", "0.25"])
+/// `gfems simulate` on the Y-Yg + GT scenario writing to `out`, with `args`.
+fn simulate(out: &Path, args: &[&str]) -> std::process::Output {
+    gfems()
+        .arg("simulate")
+        .args(args)
         .arg("--scenario")
         .arg(scenario("ieee123-yyg-gt.toml"))
         .arg("--out")
-        .arg(dir.path())
+        .arg(out)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn simulate_load_step_writes_waveforms_metrics_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = simulate(
+        dir.path(),
+        &[
+            "--event",
+            "load-step",
+            "--control",
+            "both",
+            "--network",
+            "pcc",
+            "--duration",
+            "0.5",
+            "--step-at",
+            "0.25",
+        ],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let csv = std::fs::read_to_string(dir.path().join("waveforms.csv")).unwrap();
     let mut lines = csv.lines();
@@ -93,17 +112,7 @@ fn simulate_load_step_writes_waveforms_metrics_and_plot() {
 #[test]
 fn simulate_checks_its_arguments_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str]| {
-        gfems()
-            .arg("simulate")
-            .arg("--scenario")
-            .arg(scenario("ieee123-yyg-gt.toml"))
-            .arg("--out")
-            .arg(dir.path())
-            .args(extra)
-            .output()
-            .unwrap()
-    };
+    let run = |extra: &[&str]| simulate(dir.path(), extra);
     let o = run(&["--duration", "0.5"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--duration"));
@@ -114,4 +123,81 @@ fn simulate_checks_its_arguments_before_any_work() {
     let o = run(&["--control", "pi"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
+
+/// `--event trip`: the breaker of one PCC load opens; the EMT settles on the phasor
+/// solution without that load (a different operating point: the check is not vacuous).
+#[test]
+fn simulate_trip_settles_on_the_power_flow_without_the_tripped_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = gfems()
+        .args([
+            "simulate",
+            "--event",
+            "trip",
+            "--loads",
+            "pcc_b",
+            "--control",
+            "srf",
+        ])
+        .args(["--network", "pcc", "--duration", "0.6", "--step-at", "0.25"])
+        .arg("--scenario")
+        .arg(scenario("ieee123-yyg-gt.toml"))
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json = std::fs::read_to_string(dir.path().join("metrics.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["event"], "trip");
+    assert_eq!(v["opened_loads"][0], "pcc_b");
+    let (before, after) = (&v["phasor_before"], &v["phasor_after"]);
+    let f = |x: &serde_json::Value, k: &str| x[k].as_f64().unwrap();
+    assert!(
+        (f(before, "v0_pu") - f(after, "v0_pu")).abs() > 5e-3,
+        "the trip moves V0: {before} -> {after}"
+    );
+    let fin: Vec<f64> = v["srf"]["final_v1_v2_v0_pu_vuf_pct"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(
+        (fin[1] - f(after, "v2_pu")).abs() < 2e-4,
+        "V2 {fin:?} vs {after}"
+    );
+    assert!(
+        (fin[2] - f(after, "v0_pu")).abs() < 2e-4,
+        "V0 {fin:?} vs {after}"
+    );
+    assert!(
+        (fin[3] - f(after, "vuf_pct")).abs() < 0.02,
+        "VUF {fin:?} vs {after}"
+    );
+}
+
+#[test]
+fn simulate_trip_checks_its_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    let run = |extra: &[&str]| simulate(&out, extra);
+    let o = run(&["--event", "trip"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--loads"));
+    let o = run(&["--event", "load-step", "--pv"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = run(&[
+        "--event",
+        "trip",
+        "--loads",
+        "nonesuch",
+        "--duration",
+        "0.3",
+        "--step-at",
+        "0.2",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nonesuch"));
 }

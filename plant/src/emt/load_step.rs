@@ -118,13 +118,18 @@ pub fn realise_currents(
     step_to(case, target_pu, pf)
 }
 
-/// The set points that take the EMT plant from one operating point to another.
-#[derive(Debug, Clone, PartialEq)]
+/// The set points and breaker operations that take the EMT plant from one operating
+/// point to another.
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct LoadStep {
     /// (load index in the network, W, var) after the step.
     pub loads: Vec<(usize, f64, f64)>,
     /// PV output after the step, VA (if the plant has a PV).
     pub pv: Option<Complex64>,
+    /// Loads whose breakers open (each pole at its next current zero), network names.
+    pub open_loads: Vec<String>,
+    /// The PV's breaker opens.
+    pub open_pv: bool,
 }
 
 impl LoadStep {
@@ -141,7 +146,52 @@ impl LoadStep {
                 .handles
                 .pv
                 .map(|i| Complex64::new(net.inverters[i].p_w, net.inverters[i].q_var)),
+            ..Self::default()
         }
+    }
+
+    /// Breaker operations only: the loads `open_loads` (network names) and, with
+    /// `open_pv`, the PV are disconnected.
+    pub fn trip(open_loads: Vec<String>, open_pv: bool) -> Self {
+        Self {
+            open_loads,
+            open_pv,
+            ..Self::default()
+        }
+    }
+
+    /// The phasor solution the trip settles on: `case` with the tripped loads (and the
+    /// PV) out of service, solved with its regulators' taps held.
+    pub fn tripped_case(&self, case: &PlantCase) -> Result<(PlantCase, PccState), EmtError> {
+        let mut after = case.clone();
+        let net = after.pf.network();
+        let mut off = Vec::new();
+        for name in &self.open_loads {
+            let bare = name.strip_prefix("Load.").unwrap_or(name);
+            let i = net
+                .loads
+                .iter()
+                .position(|l| l.enabled && l.name.eq_ignore_ascii_case(bare))
+                .ok_or_else(|| EmtError::bad(name, "no such load in service"))?;
+            off.push(i);
+        }
+        for i in off {
+            after.pf.set_load_power(i, 0.0, 0.0);
+        }
+        if self.open_pv {
+            let pv = after
+                .handles
+                .pv
+                .ok_or_else(|| EmtError::bad(crate::bess::names::PV, "the plant has no PV"))?;
+            after.pf.set_inverter_power(pv, Complex64::new(0.0, 0.0));
+        }
+        after
+            .pf
+            .solve_power_flow()
+            .map_err(|e| EmtError::bad("trip", format!("phasor solution after it: {e}")))?;
+        let state = bess::measure(&after.pf, &after.handles)
+            .map_err(|e| EmtError::bad("trip", e.to_string()))?;
+        Ok((after, state))
     }
 
     /// Applies the set points to the EMT plant (they act from the next step, through the
@@ -152,6 +202,12 @@ impl LoadStep {
         }
         if let Some(s) = self.pv {
             emt.set_pv_power(s)?;
+        }
+        if !self.open_loads.is_empty() {
+            emt.open_loads(&self.open_loads)?;
+        }
+        if self.open_pv {
+            emt.open_pv()?;
         }
         Ok(())
     }

@@ -111,16 +111,18 @@ impl CycleMeter {
         let acc = &mut out[..n];
         acc.iter_mut().for_each(|a| *a = Complex64::new(0.0, 0.0));
         // e^{-j w t} at each sample, walking back from the newest: one rotation per
-        // sample (the factor recomputed only when the spacing changes).
-        let mut back = 0;
+        // sample, the factor recomputed only when the spacing changes (by more than the
+        // rounding of the sample times: 1e-9 of the spacing turns the rotation by
+        // 2e-11 rad at 60 Hz and 50 us).
+        let mut k1 = self.at(0);
         let mut r1 = Complex64::from_polar(1.0, -self.w * t_end);
         let mut last_dt = f64::NAN;
         let mut step = Complex64::new(1.0, 0.0);
         loop {
-            let (k1, k0) = (self.at(back), self.at(back + 1));
+            let k0 = if k1 == 0 { self.cap - 1 } else { k1 - 1 };
             let (t1, t0) = (self.t[k1], self.t[k0]);
             let dt = t1 - t0;
-            if dt != last_dt {
+            if last_dt.is_nan() || (dt - last_dt).abs() > 1e-9 * dt {
                 step = Complex64::from_polar(1.0, self.w * dt);
                 last_dt = dt;
             }
@@ -139,7 +141,7 @@ impl CycleMeter {
                 acc[j] += (y0 + y1) * (0.5 * (t1 - t0));
             }
             r1 = r0;
-            back += 1;
+            k1 = k0;
         }
         let g = SQRT_2 / self.period;
         acc.iter_mut().for_each(|a| *a *= g);
