@@ -31,7 +31,7 @@
 //! assert!(z.has_inductive_part());
 //! ```
 
-use super::port::{CPort, GPort, GammaPort, Rule};
+use super::port::{instantaneous, GPort, Rule};
 use super::{Component, EmtError};
 use crate::impl_any;
 use crate::network;
@@ -50,6 +50,133 @@ fn identity3() -> Vec<f64> {
     sequence_matrix(1.0, 1.0)
 }
 
+/// Which storage element a [`SeqPart`] is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    /// `i = Gamma int v dt`.
+    Gamma,
+    /// `i = C dv/dt`.
+    C,
+}
+
+/// The `Gamma` or the `C` part of the shunt: a 3 x 3 matrix `x1 P1 + x0 P0`, so every
+/// product is `x1 v + (x0 - x1) mean(v)` (three multiply-adds, not nine), on three
+/// phase-to-ground branches `v_B = v` (theta rule as in [`super::port`]).
+#[derive(Debug, Clone)]
+struct SeqPart {
+    kind: Kind,
+    nodes: [usize; 3],
+    /// `(x1, x0)`: `Gamma` (1/H) or `C` (F) per sequence.
+    x: (f64, f64),
+    /// Companion conductance per sequence, S.
+    g: (f64, f64),
+    /// `(1 - theta) / theta`.
+    ratio: f64,
+    i: [f64; 3],
+    vb: [f64; 3],
+    hist: [f64; 3],
+}
+
+impl SeqPart {
+    fn new(kind: Kind, nodes: [usize; 3], x: (f64, f64)) -> Self {
+        Self {
+            kind,
+            nodes,
+            x,
+            g: (0.0, 0.0),
+            ratio: 1.0,
+            i: [0.0; 3],
+            vb: [0.0; 3],
+            hist: [0.0; 3],
+        }
+    }
+
+    /// `(a1 P1 + a0 P0) v`.
+    #[inline(always)]
+    fn seq_mul(a: (f64, f64), v: &[f64; 3]) -> [f64; 3] {
+        let m = (v[0] + v[1] + v[2]) * (1.0 / 3.0);
+        let d = (a.1 - a.0) * m;
+        [a.0 * v[0] + d, a.0 * v[1] + d, a.0 * v[2] + d]
+    }
+
+    fn set_step(&mut self, h: f64, rule: Rule) {
+        let th = rule.theta();
+        self.g = match self.kind {
+            Kind::Gamma => (th * h * self.x.0, th * h * self.x.1),
+            Kind::C => (self.x.0 / (th * h), self.x.1 / (th * h)),
+        };
+        self.ratio = (1.0 - th) / th;
+        self.refresh();
+    }
+
+    fn refresh(&mut self) {
+        let gv = Self::seq_mul(self.g, &self.vb);
+        for k in 0..3 {
+            self.hist[k] = match self.kind {
+                Kind::Gamma => self.i[k] + self.ratio * gv[k],
+                Kind::C => -gv[k] - self.ratio * self.i[k],
+            };
+        }
+    }
+
+    fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        let s = (2.0 * self.g.0 + self.g.1) / 3.0;
+        let m = (self.g.1 - self.g.0) / 3.0;
+        for a in 0..3 {
+            for b in 0..3 {
+                g.push(self.nodes[a], self.nodes[b], if a == b { s } else { m });
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for k in 0..3 {
+            rhs[self.nodes[k]] -= self.hist[k];
+        }
+    }
+
+    #[inline(always)]
+    fn update(&mut self, v: &[f64]) {
+        let vb = self.nodes.map(|n| v[n]);
+        let gv = Self::seq_mul(self.g, &vb);
+        for k in 0..3 {
+            let i = gv[k] + self.hist[k];
+            self.i[k] = i;
+            self.hist[k] = match self.kind {
+                Kind::Gamma => i + self.ratio * gv[k],
+                Kind::C => -gv[k] - self.ratio * i,
+            };
+        }
+        self.vb = vb;
+    }
+
+    /// Steady state of node phasors `v` at `w` (rad/s), time `t`: `I = Gamma V / (j w)`
+    /// or `j w C V`.
+    fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
+        let vp = self.nodes.map(|n| v[n]);
+        let m = (vp[0] + vp[1] + vp[2]) / 3.0;
+        let (x1, x0) = self.x;
+        let j = Complex64::new(0.0, 1.0);
+        for k in 0..3 {
+            let xv = vp[k] * x1 + m * (x0 - x1);
+            let ip = match self.kind {
+                Kind::Gamma => xv / (j * w),
+                Kind::C => j * w * xv,
+            };
+            self.vb[k] = instantaneous(vp[k], w, t);
+            self.i[k] = instantaneous(ip, w, t);
+        }
+        self.refresh();
+    }
+
+    fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        for k in 0..3 {
+            out.push((self.nodes[k], self.i[k]));
+        }
+    }
+}
+
 /// A three-phase sequence-admittance shunt to ground (see the module docs).
 #[derive(Debug, Clone)]
 pub struct SequenceShunt {
@@ -58,10 +185,10 @@ pub struct SequenceShunt {
     y1: Complex64,
     y0: Complex64,
     g: Option<GPort>,
-    gamma: Option<GammaPort>,
+    gamma: Option<SeqPart>,
     /// `(1/gamma1, 1/gamma0)` (0 where gamma is 0), for the stored energy.
     gamma_inv: (f64, f64),
-    c: Option<CPort>,
+    c: Option<SeqPart>,
 }
 
 impl SequenceShunt {
@@ -94,16 +221,11 @@ impl SequenceShunt {
             .map(|p| p.ok_or_else(bad))
             .transpose()?;
         let (gm1, gm0) = (-w * y1.im.min(0.0), -w * y0.im.min(0.0));
-        let gamma = (gm1 != 0.0 || gm0 != 0.0)
-            .then(|| GammaPort::new(nv.clone(), identity3(), sequence_matrix(gm1, gm0)))
-            .map(|p| p.ok_or_else(bad))
-            .transpose()?;
+        let gamma =
+            (gm1 != 0.0 || gm0 != 0.0).then(|| SeqPart::new(Kind::Gamma, nodes, (gm1, gm0)));
         let inv = |x: f64| if x != 0.0 { 1.0 / x } else { 0.0 };
         let (c1, c0) = (y1.im.max(0.0) / w, y0.im.max(0.0) / w);
-        let c = (c1 != 0.0 || c0 != 0.0)
-            .then(|| CPort::new(nv.clone(), identity3(), sequence_matrix(c1, c0)))
-            .map(|p| p.ok_or_else(bad))
-            .transpose()?;
+        let c = (c1 != 0.0 || c0 != 0.0).then(|| SeqPart::new(Kind::C, nodes, (c1, c0)));
         Ok(Self {
             name: name.into(),
             nodes,
@@ -220,9 +342,14 @@ impl Component for SequenceShunt {
     /// Magnetic energy `i^T Gamma^+ i / 2` (the current lies in the range of `Gamma`)
     /// plus the electric energy of `C`, J.
     fn stored_energy(&self) -> f64 {
-        let mut e = self.c.as_ref().map_or(0.0, |p| p.energy());
+        // C: v^T C v / 2 = (c1 |v1|^2 + c0 3 v0^2) / 2 per the projectors.
+        let mut e = self.c.as_ref().map_or(0.0, |p| {
+            let v0 = (p.vb[0] + p.vb[1] + p.vb[2]) / 3.0;
+            let sq1: f64 = p.vb.iter().map(|x| (x - v0) * (x - v0)).sum();
+            0.5 * (p.x.0 * sq1 + p.x.1 * 3.0 * v0 * v0)
+        });
         if let Some(p) = &self.gamma {
-            let i = p.currents();
+            let i = p.i;
             let i0 = (i[0] + i[1] + i[2]) / 3.0;
             let i1 = [i[0] - i0, i[1] - i0, i[2] - i0];
             let sq1: f64 = i1.iter().map(|x| x * x).sum();
