@@ -220,23 +220,21 @@ pub struct RlPort {
     ks: SparseK,
     r: Vec<f64>,
     l: Vec<f64>,
-    /// The companion matrices, row-major `nb x nb` at the start of fixed arrays (held
-    /// in the port, not behind a pointer: a step reads them with the state).
-    g: [f64; MAX_BRANCHES * MAX_BRANCHES],
+    g: Vec<f64>,
     /// `(1 - theta) / theta`: `H1 = ratio G`.
     ratio: f64,
-    h2: [f64; MAX_BRANCHES * MAX_BRANCHES],
+    h2: Vec<f64>,
     gn: Vec<f64>,
     /// Branch currents, A (or port units).
-    pub(crate) i: [f64; MAX_BRANCHES],
+    pub(crate) i: Vec<f64>,
     /// Branch voltages including the EMF, V.
-    pub(crate) vb: [f64; MAX_BRANCHES],
+    pub(crate) vb: Vec<f64>,
     /// EMF for the coming step.
-    pub(crate) emf_next: [f64; MAX_BRANCHES],
+    pub(crate) emf_next: Vec<f64>,
     has_emf: bool,
-    hist: [f64; MAX_BRANCHES],
+    hist: Vec<f64>,
     /// `G e' + I_h`: the branch source of the coming step.
-    src: [f64; MAX_BRANCHES],
+    src: Vec<f64>,
 }
 
 impl RlPort {
@@ -262,16 +260,16 @@ impl RlPort {
             k,
             r,
             l,
-            g: [0.0; MAX_BRANCHES * MAX_BRANCHES],
+            g: vec![0.0; nb * nb],
             ratio: 1.0,
-            h2: [0.0; MAX_BRANCHES * MAX_BRANCHES],
+            h2: vec![0.0; nb * nb],
             gn: vec![0.0; m * m],
-            i: [0.0; MAX_BRANCHES],
-            vb: [0.0; MAX_BRANCHES],
-            emf_next: [0.0; MAX_BRANCHES],
+            i: vec![0.0; nb],
+            vb: vec![0.0; nb],
+            emf_next: vec![0.0; nb],
             has_emf: false,
-            hist: [0.0; MAX_BRANCHES],
-            src: [0.0; MAX_BRANCHES],
+            hist: vec![0.0; nb],
+            src: vec![0.0; nb],
         })
     }
 
@@ -336,7 +334,7 @@ impl RlPort {
 
     /// Sets the EMF of the coming step and refreshes the history source.
     pub fn set_emf(&mut self, e: &[f64]) {
-        self.emf_next[..self.nb].copy_from_slice(e);
+        self.emf_next.copy_from_slice(e);
         self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
         self.refresh();
     }
@@ -365,7 +363,7 @@ impl RlPort {
     pub fn update_with_emf(&mut self, v: &[f64], e: &[f64]) {
         let mut gkv = [0.0; MAX_BRANCHES];
         self.advance_state(v, &mut gkv);
-        self.emf_next[..self.nb].copy_from_slice(e);
+        self.emf_next.copy_from_slice(e);
         self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
         self.finish_from(&gkv);
     }
@@ -425,8 +423,8 @@ impl RlPort {
 
     /// Sets branch currents and voltages directly.
     pub fn set_state(&mut self, i: &[f64], vb: &[f64]) {
-        self.i[..self.nb].copy_from_slice(i);
-        self.vb[..self.nb].copy_from_slice(vb);
+        self.i.copy_from_slice(i);
+        self.vb.copy_from_slice(vb);
         self.refresh();
     }
 
@@ -465,12 +463,12 @@ impl RlPort {
 
     /// Branch currents.
     pub fn currents(&self) -> &[f64] {
-        &self.i[..self.nb]
+        &self.i
     }
 
     /// Branch voltages (with the EMF) at the last solution.
     pub fn branch_voltages(&self) -> &[f64] {
-        &self.vb[..self.nb]
+        &self.vb
     }
 }
 
