@@ -212,6 +212,10 @@ fn sq_matvec(m: &[f64], n: usize, x: &[f64], y: &mut [f64]) {
 }
 
 /// A multiport R-L with optional series EMF (see the module docs).
+///
+/// What a step reads and writes lives in one allocation, `hot`:
+/// `[G (nb x nb) | H2 (nb x nb) | i | vb | e' | I_h | G e' + I_h]` (one pointer, few
+/// cache lines per port).
 #[derive(Debug, Clone)]
 pub struct RlPort {
     nb: usize,
@@ -220,21 +224,27 @@ pub struct RlPort {
     ks: SparseK,
     r: Vec<f64>,
     l: Vec<f64>,
-    g: Vec<f64>,
     /// `(1 - theta) / theta`: `H1 = ratio G`.
     ratio: f64,
-    h2: Vec<f64>,
     gn: Vec<f64>,
-    /// Branch currents, A (or port units).
-    pub(crate) i: Vec<f64>,
-    /// Branch voltages including the EMF, V.
-    pub(crate) vb: Vec<f64>,
-    /// EMF for the coming step.
-    pub(crate) emf_next: Vec<f64>,
     has_emf: bool,
-    hist: Vec<f64>,
-    /// `G e' + I_h`: the branch source of the coming step.
-    src: Vec<f64>,
+    hot: Vec<f64>,
+}
+
+/// Offsets in [`RlPort`]'s `hot` for `nb` branches: (H2, i, vb, e', I_h, source, len).
+#[inline(always)]
+fn rl_layout(nb: usize) -> [usize; 7] {
+    let h2 = nb * nb;
+    let i = 2 * nb * nb;
+    [
+        h2,
+        i,
+        i + nb,
+        i + 2 * nb,
+        i + 3 * nb,
+        i + 4 * nb,
+        i + 5 * nb,
+    ]
 }
 
 impl RlPort {
@@ -260,16 +270,10 @@ impl RlPort {
             k,
             r,
             l,
-            g: vec![0.0; nb * nb],
             ratio: 1.0,
-            h2: vec![0.0; nb * nb],
             gn: vec![0.0; m * m],
-            i: vec![0.0; nb],
-            vb: vec![0.0; nb],
-            emf_next: vec![0.0; nb],
             has_emf: false,
-            hist: vec![0.0; nb],
-            src: vec![0.0; nb],
+            hot: vec![0.0; rl_layout(nb)[6]],
         })
     }
 
@@ -295,14 +299,15 @@ impl RlPort {
         let b: Vec<f64> = (0..nb * nb)
             .map(|p| self.l[p] / h - (1.0 - th) * self.r[p])
             .collect();
+        let o = rl_layout(nb);
         for p in 0..nb * nb {
-            self.g[p] = th * a[p];
-            self.h2[p] = (0..nb)
+            self.hot[p] = th * a[p];
+            self.hot[o[0] + p] = (0..nb)
                 .map(|q| a[(p / nb) * nb + q] * b[q * nb + p % nb])
                 .sum();
         }
         self.ratio = (1.0 - th) / th;
-        self.gn = congruence(&self.k, &self.g, nb, self.nodes.len());
+        self.gn = congruence(&self.k, &self.hot[..nb * nb], nb, self.nodes.len());
         self.refresh();
         Some(())
     }
@@ -310,32 +315,48 @@ impl RlPort {
     /// Recomputes the history source from the stored state and `emf_next`.
     pub fn refresh(&mut self) {
         let nb = self.nb;
+        let o = rl_layout(nb);
         let mut gv = [0.0; MAX_BRANCHES];
-        sq_matvec(&self.g, nb, &self.vb, &mut gv[..nb]);
-        self.finish(&gv[..nb]);
+        let vb: [f64; MAX_BRANCHES] =
+            std::array::from_fn(|p| if p < nb { self.hot[o[2] + p] } else { 0.0 });
+        sq_matvec(&self.hot[..nb * nb], nb, &vb[..nb], &mut gv[..nb]);
+        self.finish(&gv);
     }
 
     /// History from `G vb` (already computed) and the currents, then the source.
-    #[inline]
-    fn finish(&mut self, gvb: &[f64]) {
+    #[inline(always)]
+    fn finish(&mut self, gvb: &[f64; MAX_BRANCHES]) {
         let nb = self.nb;
+        let o = rl_layout(nb);
+        let (mats, vecs) = self.hot.split_at_mut(o[1]);
+        let (g, h2) = mats.split_at(nb * nb);
+        let (i, rest) = vecs.split_at_mut(nb);
+        let (_vb, rest) = rest.split_at_mut(nb);
+        let (e, rest) = rest.split_at_mut(nb);
+        let (hist, src) = rest.split_at_mut(nb);
         let mut t = [0.0; MAX_BRANCHES];
-        sq_matvec(&self.h2, nb, &self.i, &mut t[..nb]);
+        sq_matvec(h2, nb, i, &mut t[..nb]);
         for p in 0..nb {
-            self.hist[p] = self.ratio * gvb[p] + t[p];
+            hist[p] = self.ratio * gvb[p] + t[p];
         }
         if self.has_emf {
-            sq_matvec(&self.g, nb, &self.emf_next, &mut t[..nb]);
+            sq_matvec(g, nb, e, &mut t[..nb]);
             for p in 0..nb {
-                self.src[p] = self.hist[p] + t[p];
+                src[p] = hist[p] + t[p];
             }
         }
     }
 
+    fn store_emf(&mut self, e: &[f64]) {
+        let o = rl_layout(self.nb);
+        let dst = &mut self.hot[o[3]..o[3] + self.nb];
+        dst.copy_from_slice(e);
+        self.has_emf = dst.iter().any(|&x| x != 0.0);
+    }
+
     /// Sets the EMF of the coming step and refreshes the history source.
     pub fn set_emf(&mut self, e: &[f64]) {
-        self.emf_next.copy_from_slice(e);
-        self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
+        self.store_emf(e);
         self.refresh();
     }
 
@@ -347,8 +368,9 @@ impl RlPort {
     /// History current stamp: `rhs -= K^T (G e' + I_h)`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        let src = if self.has_emf { &self.src } else { &self.hist };
-        self.ks.scatter_sub(src, rhs);
+        let o = rl_layout(self.nb);
+        let at = if self.has_emf { o[5] } else { o[4] };
+        self.ks.scatter_sub(&self.hot[at..at + self.nb], rhs);
     }
 
     /// New state from the solution `v`; the history is refreshed with the same EMF.
@@ -356,37 +378,35 @@ impl RlPort {
     pub fn update(&mut self, v: &[f64]) {
         let mut gkv = [0.0; MAX_BRANCHES];
         self.advance_state(v, &mut gkv);
-        self.finish_from(&gkv);
+        self.finish(&gkv);
     }
 
     /// New state from the solution `v`, then the EMF of the coming step `e`.
     pub fn update_with_emf(&mut self, v: &[f64], e: &[f64]) {
         let mut gkv = [0.0; MAX_BRANCHES];
         self.advance_state(v, &mut gkv);
-        self.emf_next.copy_from_slice(e);
-        self.has_emf = self.emf_next.iter().any(|&x| x != 0.0);
-        self.finish_from(&gkv);
-    }
-
-    #[inline]
-    fn finish_from(&mut self, gkv: &[f64; MAX_BRANCHES]) {
-        let nb = self.nb;
-        self.finish(&gkv[..nb]);
+        self.store_emf(e);
+        self.finish(&gkv);
     }
 
     /// `vb = K v + e`, `i = G vb + I_h`; leaves `G vb` in `gkv`.
-    #[inline]
+    #[inline(always)]
     fn advance_state(&mut self, v: &[f64], gkv: &mut [f64; MAX_BRANCHES]) {
         let nb = self.nb;
+        let o = rl_layout(nb);
         let mut kv = [0.0; MAX_BRANCHES];
         if self.has_emf {
-            kv[..nb].copy_from_slice(&self.emf_next[..nb]);
+            kv[..nb].copy_from_slice(&self.hot[o[3]..o[3] + nb]);
         }
         self.ks.gather_add(v, &mut kv);
-        sq_matvec(&self.g, nb, &kv[..nb], &mut gkv[..nb]);
+        let (mats, vecs) = self.hot.split_at_mut(o[1]);
+        sq_matvec(&mats[..nb * nb], nb, &kv[..nb], &mut gkv[..nb]);
+        let (i, rest) = vecs.split_at_mut(nb);
+        let (vb, rest) = rest.split_at_mut(nb);
+        let hist = &rest[nb..2 * nb];
         for p in 0..nb {
-            self.i[p] = gkv[p] + self.hist[p];
-            self.vb[p] = kv[p];
+            i[p] = gkv[p] + hist[p];
+            vb[p] = kv[p];
         }
     }
 
@@ -413,9 +433,10 @@ impl RlPort {
             }
         }
         let ib = z.inverse()?.mul_vec(&vb);
+        let o = rl_layout(nb);
         for p in 0..nb {
-            self.vb[p] = instantaneous(vb[p], w, t);
-            self.i[p] = instantaneous(ib[p], w, t);
+            self.hot[o[2] + p] = instantaneous(vb[p], w, t);
+            self.hot[o[1] + p] = instantaneous(ib[p], w, t);
         }
         self.refresh();
         Some(ib)
@@ -423,52 +444,55 @@ impl RlPort {
 
     /// Sets branch currents and voltages directly.
     pub fn set_state(&mut self, i: &[f64], vb: &[f64]) {
-        self.i.copy_from_slice(i);
-        self.vb.copy_from_slice(vb);
+        let (nb, o) = (self.nb, rl_layout(self.nb));
+        self.hot[o[1]..o[1] + nb].copy_from_slice(i);
+        self.hot[o[2]..o[2] + nb].copy_from_slice(vb);
         self.refresh();
     }
 
-    /// Magnetic energy `i^T L i / 2`, J.
-    pub fn energy(&self) -> f64 {
+    /// `i^T M i` for a stored nb x nb matrix `M`.
+    fn quadratic(&self, m: &[f64]) -> f64 {
         let nb = self.nb;
+        let i = self.currents();
         let mut e = 0.0;
         for a in 0..nb {
             for b in 0..nb {
-                e += self.i[a] * self.l[a * nb + b] * self.i[b];
-            }
-        }
-        0.5 * e
-    }
-
-    /// Power dissipated in R, `i^T R i`, W.
-    pub fn loss(&self) -> f64 {
-        let nb = self.nb;
-        let mut e = 0.0;
-        for a in 0..nb {
-            for b in 0..nb {
-                e += self.i[a] * self.r[a * nb + b] * self.i[b];
+                e += i[a] * m[a * nb + b] * i[b];
             }
         }
         e
     }
 
+    /// Magnetic energy `i^T L i / 2`, J.
+    pub fn energy(&self) -> f64 {
+        0.5 * self.quadratic(&self.l)
+    }
+
+    /// Power dissipated in R, `i^T R i`, W.
+    pub fn loss(&self) -> f64 {
+        self.quadratic(&self.r)
+    }
+
     /// Appends (node, current drawn out of the node) for every node.
     pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
         let m = self.nodes.len();
+        let i = self.currents();
         for j in 0..m {
-            let c: f64 = (0..self.nb).map(|p| self.k[p * m + j] * self.i[p]).sum();
+            let c: f64 = (0..self.nb).map(|p| self.k[p * m + j] * i[p]).sum();
             out.push((self.nodes[j], c));
         }
     }
 
     /// Branch currents.
     pub fn currents(&self) -> &[f64] {
-        &self.i
+        let o = rl_layout(self.nb);
+        &self.hot[o[1]..o[1] + self.nb]
     }
 
     /// Branch voltages (with the EMF) at the last solution.
     pub fn branch_voltages(&self) -> &[f64] {
-        &self.vb
+        let o = rl_layout(self.nb);
+        &self.hot[o[2]..o[2] + self.nb]
     }
 }
 
