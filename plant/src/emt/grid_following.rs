@@ -128,6 +128,8 @@ pub struct GridFollowingInverter {
     nodes: [usize; 3],
     s_va: Complex64,
     params: GridFollowingParams,
+    /// `1 / sample_s`, 1/s.
+    inv_sample: f64,
     w0: f64,
     alpha: f64,
     pi: Pi,
@@ -232,6 +234,7 @@ impl GridFollowingInverter {
             theta_next: 0.0,
             theta_k: 0.0,
             rot_k: (1.0, 0.0),
+            inv_sample: 1.0 / params.sample_s,
             omega_k: w0,
             t_k: 0.0,
             next_sample: p.sample_s,
@@ -382,7 +385,7 @@ impl GridFollowingInverter {
     #[inline]
     fn currents_at(&self, t: f64) -> [f64; 3] {
         let dt = t - self.t_k;
-        let f = (dt / self.params.sample_s).clamp(0.0, 1.0);
+        let f = (dt * self.inv_sample).clamp(0.0, 1.0);
         let i = self.idq_prev + (self.idq - self.idq_prev) * f;
         // e^{j (theta_k + w_k dt)}, |w_k dt| <= w_k T_s (0.04 rad at 100 us).
         let (dc, ds) = small_cos_sin(self.omega_k * dt);

@@ -215,6 +215,8 @@ pub struct PowerLoads {
     /// from there by [`small_cos_sin`] at each step: one `sin_cos` per sample).
     t_k: f64,
     rot_k: (f64, f64),
+    /// `1 / sample_s`, 1/s.
+    inv_sample: f64,
     /// The loads have breakers ([`Component::can_switch`]).
     breakers: bool,
     /// A breaker operation is pending (trip waiting for a current zero, or a reclosing).
@@ -246,6 +248,7 @@ impl PowerLoads {
             params,
             w0: 2.0 * PI * frequency_hz,
             alpha: 1.0 - (-params.sample_s / params.tau_s).exp(),
+            inv_sample: 1.0 / params.sample_s,
             h: 0.0,
             n_per: 1.0,
             mean_gain: 1.0,
@@ -357,7 +360,7 @@ impl PowerLoads {
     #[inline]
     fn source_phase(&self, t: f64) -> (f64, f64, f64) {
         let (c, s) = self.rotor_at(t);
-        let f = ((t - self.t_k) / self.params.sample_s).clamp(0.0, 1.0);
+        let f = ((t - self.t_k) * self.inv_sample).clamp(0.0, 1.0);
         (c, s, f)
     }
 

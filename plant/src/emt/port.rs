@@ -354,10 +354,24 @@ impl RlPort {
         self.has_emf = dst.iter().any(|&x| x != 0.0);
     }
 
-    /// Sets the EMF of the coming step and refreshes the history source.
+    /// Sets the EMF of the coming step: the source `G e' + I_h` (the history `I_h`
+    /// depends on the state only and is already current).
     pub fn set_emf(&mut self, e: &[f64]) {
         self.store_emf(e);
-        self.refresh();
+        if self.has_emf {
+            let nb = self.nb;
+            let o = rl_layout(nb);
+            let mut t = [0.0; MAX_BRANCHES];
+            sq_matvec(
+                &self.hot[..nb * nb],
+                nb,
+                &self.hot[o[3]..o[3] + nb],
+                &mut t[..nb],
+            );
+            for p in 0..nb {
+                self.hot[o[5] + p] = self.hot[o[4] + p] + t[p];
+            }
+        }
     }
 
     /// Nodal conductance stamp.
