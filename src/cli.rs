@@ -118,6 +118,27 @@ pub enum RawBench {
         #[arg(long)]
         json: bool,
     },
+    /// EMT steps per second and real-time factor of the scenario's plant (50 us).
+    Emt {
+        /// Scenario file (TOML).
+        #[arg(long, default_value = "scenarios/default.toml")]
+        scenario: PathBuf,
+        /// Loads lumped at the PCC (`pcc`), the scenario's feeder (`feeder`) or both.
+        #[arg(long, default_value = "both", value_parser = ["pcc", "feeder", "both"])]
+        network: String,
+        /// Inner-loop scheme: `srf`, `rrf` or both.
+        #[arg(long, default_value = "both", value_parser = ["srf", "rrf", "both"])]
+        control: String,
+        /// Simulated time per timed run, s.
+        #[arg(long, default_value_t = 0.1)]
+        simulated_s: f64,
+        /// Timed runs per case; the best is reported.
+        #[arg(long, default_value_t = 15)]
+        repeats: usize,
+        /// Print the result as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Parses the process arguments (exits with code 2 on a usage error).
@@ -142,6 +163,8 @@ pub enum Config {
     Run(crate::run::RunConfig),
     /// `gfems simulate`.
     Simulate(crate::simulate::SimulateConfig),
+    /// `gfems bench emt`.
+    BenchEmt(crate::simulate::BenchEmtConfig),
 }
 
 /// Checked `plan` arguments.
@@ -374,6 +397,24 @@ impl Config {
                     json,
                 })
             }
+            RawCommand::Bench {
+                what:
+                    RawBench::Emt {
+                        scenario,
+                        network,
+                        control,
+                        simulated_s,
+                        repeats,
+                        json,
+                    },
+            } => Config::BenchEmt(crate::simulate::BenchEmtConfig::check(
+                &scenario,
+                &network,
+                &control,
+                simulated_s,
+                repeats,
+                json,
+            )?),
         })
     }
 }

@@ -22,6 +22,7 @@ pub fn run(config: Config) -> Result<()> {
         Config::Plan(c) => plan(&c),
         Config::Run(c) => crate::run::run(c),
         Config::Simulate(c) => crate::simulate::run(c),
+        Config::BenchEmt(c) => crate::simulate::bench(&c),
     }
 }
 

@@ -247,18 +247,24 @@ struct Points {
     step: LoadStep,
 }
 
-fn operating_points(c: &SimulateConfig) -> Result<Points> {
-    let spec = c.scenario.plant_spec();
-    let f = c.scenario.bess.f_setpoint_hz;
-    let mut case = match c.network {
+/// The scenario's plant on `network` at the paper's operating point before the step.
+fn case_before(scenario: &Scenario, network: NetworkChoice) -> Result<(PlantCase, PccState)> {
+    let spec = scenario.plant_spec();
+    let f = scenario.bess.f_setpoint_hz;
+    let mut case = match network {
         NetworkChoice::Pcc => PlantCase::lumped(&spec, f)?,
         NetworkChoice::Feeder => {
-            let feeder = ems::limits::islanded_feeder(&c.scenario)?;
+            let feeder = ems::limits::islanded_feeder(scenario)?;
             PlantCase::feeder(&feeder, &spec)?
         }
     };
-    let state_before = load_step::realise_currents(&mut case, PAPER_BEFORE_PU, 1.0)
+    let state = load_step::realise_currents(&mut case, PAPER_BEFORE_PU, 1.0)
         .context("the operating point before the step")?;
+    Ok((case, state))
+}
+
+fn operating_points(c: &SimulateConfig) -> Result<Points> {
+    let (case, state_before) = case_before(&c.scenario, c.network)?;
     let (step, state_after) = match &c.event {
         Event::LoadStep => {
             let mut after = case.clone();
@@ -625,4 +631,132 @@ fn waveforms_svg(c: &SimulateConfig, runs: &[SchemeRun]) -> String {
         2.0 * h,
         2.0 * h
     )
+}
+
+/// Checked `gfems bench emt` arguments.
+#[derive(Debug)]
+pub struct BenchEmtConfig {
+    /// The scenario, read and checked.
+    pub scenario: Scenario,
+    /// Networks to time.
+    pub networks: Vec<NetworkChoice>,
+    /// Schemes to time.
+    pub schemes: Vec<InnerLoop>,
+    /// Simulated time per timed run, s.
+    pub simulated_s: f64,
+    /// Timed runs per case (the best is reported).
+    pub repeats: usize,
+    /// Print one JSON object.
+    pub json: bool,
+}
+
+impl BenchEmtConfig {
+    /// Checks raw `gfems bench emt` arguments and reads the scenario.
+    pub fn check(
+        scenario: &std::path::Path,
+        network: &str,
+        control: &str,
+        simulated_s: f64,
+        repeats: usize,
+        json: bool,
+    ) -> Result<Self> {
+        if !scenario.is_file() {
+            bail!("scenario file {} does not exist", scenario.display());
+        }
+        let scenario = Scenario::from_file(scenario)?;
+        let networks = match network {
+            "pcc" => vec![NetworkChoice::Pcc],
+            "feeder" => vec![NetworkChoice::Feeder],
+            "both" => vec![NetworkChoice::Pcc, NetworkChoice::Feeder],
+            n => bail!("--network {n}: pcc, feeder or both"),
+        };
+        let schemes = match control {
+            "both" => InnerLoop::ALL.to_vec(),
+            s => vec![InnerLoop::from_label(s).context("--control: srf, rrf or both")?],
+        };
+        if !(simulated_s.is_finite() && (0.001..=10.0).contains(&simulated_s)) {
+            bail!("--simulated-s must be in [0.001, 10], got {simulated_s}");
+        }
+        if !(1..=1000).contains(&repeats) {
+            bail!("--repeats must be in 1..=1000, got {repeats}");
+        }
+        Ok(Self {
+            scenario,
+            networks,
+            schemes,
+            simulated_s,
+            repeats,
+            json,
+        })
+    }
+}
+
+/// `gfems bench emt`: EMT steps per second of the scenario's plant at 50 us (controls at
+/// 100 us) from the paper's operating point, the best of `repeats` timed runs after a
+/// warm-up cycle, on one thread; the real-time factor is simulated over wall time.
+pub fn bench(c: &BenchEmtConfig) -> Result<()> {
+    let mut rows = Vec::new();
+    for &network in &c.networks {
+        let (case, _) = case_before(&c.scenario, network)?;
+        for &scheme in &c.schemes {
+            let opts = emt_options(&c.scenario, scheme, DEFAULT_NOTCH_Q);
+            let mut emt = BessEmtPlant::from_case(&case, &opts)
+                .with_context(|| format!("building the EMT plant ({})", scheme.label()))?;
+            emt.run_until(1.0 / c.scenario.bess.f_setpoint_hz)?;
+            let steps = (c.simulated_s / DT_S).round().max(1.0) as u64;
+            let mut best = f64::INFINITY;
+            for _ in 0..c.repeats {
+                let t0 = Instant::now();
+                for _ in 0..steps {
+                    emt.step()?;
+                }
+                best = best.min(t0.elapsed().as_secs_f64());
+            }
+            let rate = steps as f64 / best.max(1e-12);
+            let label = match network {
+                NetworkChoice::Pcc => "pcc",
+                NetworkChoice::Feeder => "feeder",
+            };
+            rows.push((
+                label,
+                scheme.label(),
+                emt.sim.circuit().n_nodes(),
+                emt.sim.circuit().n_components(),
+                rate,
+                rate * DT_S,
+            ));
+        }
+    }
+    if c.json {
+        let items: Vec<String> = rows
+            .iter()
+            .map(|(n, s, nodes, comps, rate, rt)| {
+                format!(
+                    "{{\"network\": \"{n}\", \"control\": \"{s}\", \"nodes\": {nodes}, \"components\": {comps}, \"steps_per_s\": {}, \"realtime_factor\": {}}}",
+                    num(*rate),
+                    num(*rt)
+                )
+            })
+            .collect();
+        println!(
+            "{{\"dt_s\": {}, \"simulated_s\": {}, \"repeats\": {}, \"results\": [{}]}}",
+            num(DT_S),
+            num(c.simulated_s),
+            c.repeats,
+            items.join(", ")
+        );
+    } else {
+        println!(
+            "EMT at {} us, best of {} runs of {} s simulated, one thread:",
+            DT_S * 1e6,
+            c.repeats,
+            c.simulated_s
+        );
+        for (n, s, nodes, comps, rate, rt) in &rows {
+            println!(
+                "  {n:6} {s}: {nodes:4} nodes, {comps:3} components: {rate:>10.0} steps/s, {rt:7.1}x real time"
+            );
+        }
+    }
+    Ok(())
 }

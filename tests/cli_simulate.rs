@@ -201,3 +201,34 @@ fn simulate_trip_checks_its_arguments() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nonesuch"));
 }
+
+/// `gfems bench emt`: one JSON object with a positive rate and real-time factor per
+/// network and scheme (the factor is the rate times the 50 us step); bad arguments are
+/// refused with exit code 2.
+#[test]
+fn bench_emt_reports_steps_per_second_and_realtime_factor() {
+    let o = gfems()
+        .args(["bench", "emt", "--network", "pcc", "--control", "both"])
+        .args(["--simulated-s", "0.005", "--repeats", "2", "--json"])
+        .arg("--scenario")
+        .arg(scenario("ieee123-yyg-gt.toml"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        let rate = r["steps_per_s"].as_f64().unwrap();
+        let rt = r["realtime_factor"].as_f64().unwrap();
+        assert!(rate > 0.0 && (rt - rate * 50e-6).abs() < 1e-9 * rate, "{r}");
+        assert_eq!(r["nodes"], 12);
+    }
+    let o = gfems()
+        .args(["bench", "emt", "--repeats", "0"])
+        .arg("--scenario")
+        .arg(scenario("ieee123-yyg-gt.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}
