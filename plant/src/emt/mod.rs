@@ -363,9 +363,29 @@ unsafe fn dense_solve_avx2(inv: &[f64], b: &[f64], out: &mut [f64]) {
     dense_solve_generic(inv, b, out);
 }
 
+/// Column stride of the stored dense inverse for order `n`: 16 up to 16 unknowns (the
+/// product then runs on a fixed 16-row accumulator that stays in registers), else `n`.
+fn dense_stride(n: usize) -> usize {
+    if n <= 16 {
+        16
+    } else {
+        n
+    }
+}
+
 #[inline(always)]
 fn dense_solve_generic(inv: &[f64], b: &[f64], out: &mut [f64]) {
     let n = b.len();
+    if n <= 16 {
+        let mut acc = [0.0; 16];
+        for (col, &bj) in inv.chunks_exact(16).zip(b) {
+            for (a, &c) in acc.iter_mut().zip(col) {
+                *a += c * bj;
+            }
+        }
+        out.copy_from_slice(&acc[..n]);
+        return;
+    }
     out.iter_mut().for_each(|x| *x = 0.0);
     for (col, &bj) in inv.chunks_exact(n).zip(b) {
         for (o, &c) in out.iter_mut().zip(col) {
@@ -535,10 +555,12 @@ impl Simulation {
         self.lu = res.map_err(|e| self.sparse_error(e))?;
         self.dense_inv.clear();
         if dense_pays(n, self.sym.nnz_l()) {
-            // Column j of G^-1 is the solution for the unit vector e_j.
-            self.dense_inv.resize(n * n, 0.0);
+            // Column j of G^-1 is the solution for the unit vector e_j; columns stored
+            // with stride `dense_stride(n)` (padded with zeros).
+            let ld = dense_stride(n);
+            self.dense_inv.resize(ld * n, 0.0);
             for j in 0..n {
-                let col = &mut self.dense_inv[j * n..(j + 1) * n];
+                let col = &mut self.dense_inv[j * ld..j * ld + n];
                 col[j] = 1.0;
                 self.lu.solve_with_work(col, &mut self.work);
             }
@@ -783,7 +805,14 @@ mod tests {
     /// The stored dense inverse gives the sparse substitutions' solution.
     #[test]
     fn dense_inverse_solve_matches_the_sparse_solve() {
-        let n = 9;
+        // Both layouts: the padded one (n <= 16) and the plain one.
+        for n in [9, 16, 23] {
+            dense_case(n);
+        }
+        assert!(dense_pays(12, 30) && !dense_pays(281, 895));
+    }
+
+    fn dense_case(n: usize) {
         let mut a = Triplets::new(n);
         for i in 0..n {
             a.push(i, i, 3.0 + i as f64 * 0.1);
@@ -797,10 +826,11 @@ mod tests {
         let sym = Symbolic::analyse(n, a.pattern());
         let lu = Lu::factor(&sym, &a).unwrap();
         let mut work = vec![0.0; n];
-        let mut inv = vec![0.0; n * n];
+        let ld = dense_stride(n);
+        let mut inv = vec![0.0; ld * n];
         for j in 0..n {
-            inv[j * n + j] = 1.0;
-            lu.solve_with_work(&mut inv[j * n..(j + 1) * n], &mut work);
+            inv[j * ld + j] = 1.0;
+            lu.solve_with_work(&mut inv[j * ld..j * ld + n], &mut work);
         }
         let b: Vec<f64> = (0..n).map(|i| (i as f64).cos() * 10.0).collect();
         let mut x = b.clone();
@@ -815,6 +845,5 @@ mod tests {
                 y[i]
             );
         }
-        assert!(dense_pays(12, 30) && !dense_pays(281, 895));
     }
 }
