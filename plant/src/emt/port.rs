@@ -961,11 +961,163 @@ impl DiagGammaPort {
     }
 }
 
+/// One branch of an [`Rl1Bank`].
+#[derive(Debug, Clone)]
+struct Rl1 {
+    n: [usize; 4],
+    k: [f64; 4],
+    r: f64,
+    l: f64,
+    g: f64,
+    h2: f64,
+    i: f64,
+    vb: f64,
+    hist: f64,
+}
+
+/// Many one-branch R-L ports in one array (a two-winding transformer's phase
+/// leakages: one branch, four nodes each): the equations of [`RlPort`] with scalars,
+/// no heap indirection per branch.
+#[derive(Debug, Clone, Default)]
+pub struct Rl1Bank {
+    e: Vec<Rl1>,
+    ratio: f64,
+}
+
+impl Rl1Bank {
+    /// Adds a branch over `nodes` (at most four) with incidence `k` (one value per node),
+    /// R (ohm) and L (H); returns its index, `None` for bad sizes or values.
+    pub fn push(&mut self, nodes: &[usize], k: &[f64], r: f64, l: f64) -> Option<usize> {
+        if nodes.len() > 4 || k.len() != nodes.len() || !(r.is_finite() && l.is_finite()) {
+            return None;
+        }
+        let mut e = Rl1 {
+            n: [GROUND_NODE; 4],
+            k: [0.0; 4],
+            r,
+            l,
+            g: 0.0,
+            h2: 0.0,
+            i: 0.0,
+            vb: 0.0,
+            hist: 0.0,
+        };
+        for (j, (&n, &kj)) in nodes.iter().zip(k).enumerate() {
+            // The ground's voltage is 0 and its row is dropped: no entry needed.
+            if n != GROUND_NODE {
+                e.n[j] = n;
+                e.k[j] = kj;
+            }
+        }
+        self.e.push(e);
+        Some(self.e.len() - 1)
+    }
+
+    /// Companion coefficients; `None` when some `L/h + theta R` is zero.
+    pub fn set_step(&mut self, h: f64, rule: Rule) -> Option<()> {
+        let th = rule.theta();
+        self.ratio = (1.0 - th) / th;
+        for e in &mut self.e {
+            let m = e.l / h + th * e.r;
+            if m == 0.0 || !m.is_finite() {
+                return None;
+            }
+            e.g = th / m;
+            e.h2 = (e.l / h - (1.0 - th) * e.r) / m;
+            e.hist = self.ratio * e.g * e.vb + e.h2 * e.i;
+        }
+        Some(())
+    }
+
+    /// Nodal conductance stamps.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        for e in &self.e {
+            for a in 0..4 {
+                for b in 0..4 {
+                    let x = e.k[a] * e.g * e.k[b];
+                    if x != 0.0 {
+                        g.push(e.n[a], e.n[b], x);
+                    }
+                }
+            }
+        }
+    }
+
+    /// History stamps `rhs -= k I_h`.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for e in &self.e {
+            for j in 0..4 {
+                rhs[e.n[j]] -= e.k[j] * e.hist;
+            }
+        }
+    }
+
+    /// New states from the node voltages `v`.
+    #[inline]
+    pub fn update(&mut self, v: &[f64]) {
+        let ratio = self.ratio;
+        for e in &mut self.e {
+            let kv =
+                e.k[0] * v[e.n[0]] + e.k[1] * v[e.n[1]] + e.k[2] * v[e.n[2]] + e.k[3] * v[e.n[3]];
+            let gkv = e.g * kv;
+            let i = gkv + e.hist;
+            e.i = i;
+            e.vb = kv;
+            e.hist = ratio * gkv + e.h2 * i;
+        }
+    }
+
+    /// Sinusoidal steady state of node phasors `v` at `w` (rad/s), time `t`; `None` when
+    /// some impedance is zero.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) -> Option<()> {
+        for e in &mut self.e {
+            let vb: Complex64 = (0..4).map(|j| v[e.n[j]] * e.k[j]).sum();
+            let z = Complex64::new(e.r, w * e.l);
+            if z.norm() == 0.0 {
+                return None;
+            }
+            e.vb = instantaneous(vb, w, t);
+            e.i = instantaneous(vb / z, w, t);
+            e.hist = self.ratio * e.g * e.vb + e.h2 * e.i;
+        }
+        Some(())
+    }
+
+    /// Appends (node, current drawn out of the node).
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        for e in &self.e {
+            for j in 0..4 {
+                if e.k[j] != 0.0 {
+                    out.push((e.n[j], e.k[j] * e.i));
+                }
+            }
+        }
+    }
+
+    /// Magnetic energy, J.
+    pub fn energy(&self) -> f64 {
+        self.e.iter().map(|e| 0.5 * e.l * e.i * e.i).sum()
+    }
+
+    /// Power dissipated in R, W.
+    pub fn loss(&self) -> f64 {
+        self.e.iter().map(|e| e.r * e.i * e.i).sum()
+    }
+
+    /// Current of branch `index` (a slice of one).
+    pub fn current(&self, index: usize) -> &[f64] {
+        std::slice::from_ref(&self.e[index].i)
+    }
+}
+
 /// Any of the port kinds.
 #[derive(Debug, Clone)]
 pub enum AnyPort {
     /// R-L.
     Rl(RlPort),
+    /// One-branch R-L ports in an array.
+    Rl1(Rl1Bank),
     /// C.
     C(CPort),
     /// G.
@@ -987,6 +1139,7 @@ impl PortSet {
         for p in &mut self.ports {
             match p {
                 AnyPort::Rl(x) => x.set_step(h, rule)?,
+                AnyPort::Rl1(x) => x.set_step(h, rule)?,
                 AnyPort::C(x) => x.set_step(h, rule),
                 AnyPort::DiagGamma(x) => x.set_step(h, rule),
                 AnyPort::G(_) => {}
@@ -1000,6 +1153,7 @@ impl PortSet {
         for p in &self.ports {
             match p {
                 AnyPort::Rl(x) => x.stamp_matrix(g),
+                AnyPort::Rl1(x) => x.stamp_matrix(g),
                 AnyPort::C(x) => x.stamp_matrix(g),
                 AnyPort::G(x) => x.stamp_matrix(g),
                 AnyPort::DiagGamma(x) => x.stamp_matrix(g),
@@ -1013,6 +1167,7 @@ impl PortSet {
         for p in &self.ports {
             match p {
                 AnyPort::Rl(x) => x.stamp_rhs(rhs),
+                AnyPort::Rl1(x) => x.stamp_rhs(rhs),
                 AnyPort::C(x) => x.stamp_rhs(rhs),
                 AnyPort::DiagGamma(x) => x.stamp_rhs(rhs),
                 AnyPort::G(_) => {}
@@ -1025,6 +1180,7 @@ impl PortSet {
         for p in &mut self.ports {
             match p {
                 AnyPort::Rl(x) => x.update(v),
+                AnyPort::Rl1(x) => x.update(v),
                 AnyPort::C(x) => x.update(v),
                 AnyPort::DiagGamma(x) => x.update(v),
                 AnyPort::G(_) => {}
@@ -1039,6 +1195,7 @@ impl PortSet {
                 AnyPort::Rl(x) => {
                     x.set_phasor_state(v, None, w, t)?;
                 }
+                AnyPort::Rl1(x) => x.set_phasor_state(v, w, t)?,
                 AnyPort::C(x) => x.set_phasor_state(v, w, t),
                 AnyPort::DiagGamma(x) => x.set_phasor_state(v, w, t),
                 AnyPort::G(_) => {}
@@ -1052,6 +1209,7 @@ impl PortSet {
         for p in &self.ports {
             match p {
                 AnyPort::Rl(x) => x.nodal_currents(out),
+                AnyPort::Rl1(x) => x.nodal_currents(out),
                 AnyPort::C(x) => x.nodal_currents(out),
                 AnyPort::G(x) => x.nodal_currents(v, out),
                 AnyPort::DiagGamma(x) => x.nodal_currents(out),
@@ -1065,6 +1223,7 @@ impl PortSet {
             .iter()
             .map(|p| match p {
                 AnyPort::Rl(x) => x.energy(),
+                AnyPort::Rl1(x) => x.energy(),
                 AnyPort::C(x) => x.energy(),
                 AnyPort::DiagGamma(x) => x.energy(),
                 AnyPort::G(_) => 0.0,
@@ -1078,6 +1237,7 @@ impl PortSet {
             .iter()
             .map(|p| match p {
                 AnyPort::Rl(x) => x.loss(),
+                AnyPort::Rl1(x) => x.loss(),
                 AnyPort::C(_) | AnyPort::DiagGamma(_) => 0.0,
                 AnyPort::G(x) => x.loss(v),
             })

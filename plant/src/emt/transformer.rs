@@ -47,7 +47,7 @@
 //! assert_eq!(tr.phases(), 3);
 //! ```
 
-use super::port::{AnyPort, DiagGammaPort, GPort, PortSet, RlPort, Rule};
+use super::port::{AnyPort, DiagGammaPort, GPort, PortSet, Rl1Bank, RlPort, Rule};
 use super::{Component, EmtError, GROUND};
 use crate::impl_any;
 use crate::network::{self, Connection};
@@ -73,8 +73,9 @@ pub struct Transformer {
     name: String,
     phases: usize,
     set: PortSet,
-    /// Index in `set` of each phase's leakage port.
-    leak: Vec<usize>,
+    /// Each phase's leakage: (index in `set`, index in that port when it is an
+    /// [`Rl1Bank`] of every phase's single leakage branch, else 0).
+    leak: Vec<(usize, usize)>,
 }
 
 impl Transformer {
@@ -157,6 +158,8 @@ impl Transformer {
         let bad = |what: &str| EmtError::bad(&name, what.to_string());
         let mut set = PortSet::default();
         let mut leak = Vec::new();
+        // Two windings: one leakage branch per phase, all phases in one array.
+        let mut bank = (nb == 1).then(Rl1Bank::default);
         for p in 0..ph {
             let mut nodes = Vec::with_capacity(2 * nw);
             for wi in 0..nw {
@@ -172,10 +175,20 @@ impl Transformer {
                 kk[a * m + 2 * (a + 1)] = -1.0 / vw[a + 1];
                 kk[a * m + 2 * (a + 1) + 1] = 1.0 / vw[a + 1];
             }
+            if let Some(b) = &mut bank {
+                let at = b
+                    .push(&nodes, &kk, rb[0], lb[0])
+                    .ok_or_else(|| bad("bad leakage impedances"))?;
+                leak.push((set.ports.len(), at));
+                continue;
+            }
             let port = RlPort::new(nodes, kk, rb.clone(), lb.clone())
                 .ok_or_else(|| bad("bad leakage impedances"))?;
-            leak.push(set.ports.len());
+            leak.push((set.ports.len(), 0));
             set.ports.push(AnyPort::Rl(port));
+        }
+        if let Some(b) = bank {
+            set.ports.push(AnyPort::Rl1(b));
         }
         // Magnetising branch across winding 1's elements.
         let y1 = s_b / (vw[0] * vw[0]);
@@ -296,8 +309,10 @@ impl Transformer {
     /// Leakage branch currents of phase `p`, per unit of winding 1's phase rating times
     /// `S_b` (i.e. `S_b i_B,pu`, W/V).
     pub fn leakage_currents(&self, p: usize) -> &[f64] {
-        match &self.set.ports[self.leak[p]] {
+        let (port, at) = self.leak[p];
+        match &self.set.ports[port] {
             AnyPort::Rl(x) => x.currents(),
+            AnyPort::Rl1(x) => x.current(at),
             _ => unreachable!("leakage ports are R-L"),
         }
     }
