@@ -35,7 +35,7 @@
 //! assert_eq!(inv.dc_voltage(), 1200.0);
 //! ```
 
-use super::port::{instantaneous, GPort, RlPort, Rule};
+use super::port::{instantaneous, GPort, Rl1Bank, Rule};
 use super::{Circuit, Component, EmtError, GROUND};
 use crate::impl_any;
 use crate::sparse::Triplets;
@@ -78,7 +78,9 @@ pub struct AveragedInverter {
     name: String,
     terminals: [usize; 3],
     mid: usize,
-    port: RlPort,
+    /// The three filter branches `m -> k` with the leg EMFs (scalar R-L branches: the
+    /// filter has no mutual coupling).
+    port: Rl1Bank,
     rcm: GPort,
     command: [f64; 3],
     emf: [f64; 3],
@@ -114,19 +116,11 @@ impl AveragedInverter {
             ));
         }
         let mid = circuit.internal_node(name);
-        let nodes = vec![mid, terminals[0], terminals[1], terminals[2]];
-        let mut k = vec![0.0; 12];
-        for p in 0..3 {
-            k[p * 4] = 1.0;
-            k[p * 4 + 1 + p] = -1.0;
+        let mut port = Rl1Bank::default();
+        for &t in &terminals {
+            port.push(&[mid, t], &[1.0, -1.0], params.rf_ohm, params.lf_h)
+                .ok_or_else(|| EmtError::bad(name, "bad filter"))?;
         }
-        let mut r = vec![0.0; 9];
-        let mut l = vec![0.0; 9];
-        for p in 0..3 {
-            r[p * 3 + p] = params.rf_ohm;
-            l[p * 3 + p] = params.lf_h;
-        }
-        let port = RlPort::new(nodes, k, r, l).ok_or_else(|| EmtError::bad(name, "bad filter"))?;
         let rcm = GPort::new(
             vec![mid, GROUND],
             vec![1.0, -1.0],
@@ -193,8 +187,7 @@ impl AveragedInverter {
 
     /// Filter-inductor currents (into the terminals), A.
     pub fn currents(&self) -> [f64; 3] {
-        let i = self.port.currents();
-        [i[0], i[1], i[2]]
+        [0, 1, 2].map(|k| self.port.current(k)[0])
     }
 
     /// Terminal voltages at the last solution (node voltages), V.
@@ -260,7 +253,7 @@ impl Component for AveragedInverter {
     }
     fn update(&mut self, _t: f64, v: &[f64]) {
         self.port.update(v);
-        let i = self.port.currents();
+        let i = self.currents();
         self.p_dc = self.emf[0] * i[0] + self.emf[1] * i[1] + self.emf[2] * i[2];
         self.energy_j += self.p_dc * self.h;
         let p = &self.params;

@@ -973,11 +973,23 @@ struct Rl1 {
     i: f64,
     vb: f64,
     hist: f64,
+    /// Series EMF of the coming step, V, and the source `G e + I_h` it gives.
+    e: f64,
+    src: f64,
+}
+
+impl Rl1 {
+    #[inline(always)]
+    fn refresh(&mut self, ratio: f64) {
+        self.hist = ratio * self.g * self.vb + self.h2 * self.i;
+        self.src = self.hist + self.g * self.e;
+    }
 }
 
 /// Many one-branch R-L ports in one array (a two-winding transformer's phase
-/// leakages: one branch, four nodes each): the equations of [`RlPort`] with scalars,
-/// no heap indirection per branch.
+/// leakages: one branch, four nodes each; an inverter's three filter inductors with
+/// their leg EMFs): the equations of [`RlPort`] with scalars, no heap indirection per
+/// branch.
 #[derive(Debug, Clone, Default)]
 pub struct Rl1Bank {
     e: Vec<Rl1>,
@@ -1001,6 +1013,8 @@ impl Rl1Bank {
             i: 0.0,
             vb: 0.0,
             hist: 0.0,
+            e: 0.0,
+            src: 0.0,
         };
         for (j, (&n, &kj)) in nodes.iter().zip(k).enumerate() {
             // The ground's voltage is 0 and its row is dropped: no entry needed.
@@ -1024,9 +1038,17 @@ impl Rl1Bank {
             }
             e.g = th / m;
             e.h2 = (e.l / h - (1.0 - th) * e.r) / m;
-            e.hist = self.ratio * e.g * e.vb + e.h2 * e.i;
+            e.refresh(self.ratio);
         }
         Some(())
+    }
+
+    /// Sets the series EMFs of the coming step (one per branch, in order), V.
+    pub fn set_emf(&mut self, emf: &[f64]) {
+        for (e, &x) in self.e.iter_mut().zip(emf) {
+            e.e = x;
+            e.src = e.hist + e.g * x;
+        }
     }
 
     /// Nodal conductance stamps.
@@ -1043,12 +1065,12 @@ impl Rl1Bank {
         }
     }
 
-    /// History stamps `rhs -= k I_h`.
+    /// Source stamps `rhs -= k (G e + I_h)`.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
         for e in &self.e {
             for j in 0..4 {
-                rhs[e.n[j]] -= e.k[j] * e.hist;
+                rhs[e.n[j]] -= e.k[j] * e.src;
             }
         }
     }
@@ -1058,28 +1080,40 @@ impl Rl1Bank {
     pub fn update(&mut self, v: &[f64]) {
         let ratio = self.ratio;
         for e in &mut self.e {
-            let kv =
-                e.k[0] * v[e.n[0]] + e.k[1] * v[e.n[1]] + e.k[2] * v[e.n[2]] + e.k[3] * v[e.n[3]];
+            let kv = e.e
+                + e.k[0] * v[e.n[0]]
+                + e.k[1] * v[e.n[1]]
+                + e.k[2] * v[e.n[2]]
+                + e.k[3] * v[e.n[3]];
             let gkv = e.g * kv;
             let i = gkv + e.hist;
             e.i = i;
             e.vb = kv;
             e.hist = ratio * gkv + e.h2 * i;
+            e.src = e.hist + e.g * e.e;
         }
     }
 
-    /// Sinusoidal steady state of node phasors `v` at `w` (rad/s), time `t`; `None` when
-    /// some impedance is zero.
-    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) -> Option<()> {
-        for e in &mut self.e {
-            let vb: Complex64 = (0..4).map(|j| v[e.n[j]] * e.k[j]).sum();
+    /// Sinusoidal steady state of node phasors `v` and EMF phasors `emf` (one per
+    /// branch) at `w` (rad/s), time `t`; `None` when some impedance is zero. The EMF of
+    /// the coming step is left to the caller.
+    pub fn set_phasor_state(
+        &mut self,
+        v: &[Complex64],
+        emf: Option<&[Complex64]>,
+        w: f64,
+        t: f64,
+    ) -> Option<()> {
+        for (b, e) in self.e.iter_mut().enumerate() {
+            let e0 = emf.map_or(Complex64::new(0.0, 0.0), |x| x[b]);
+            let vb: Complex64 = e0 + (0..4).map(|j| v[e.n[j]] * e.k[j]).sum::<Complex64>();
             let z = Complex64::new(e.r, w * e.l);
             if z.norm() == 0.0 {
                 return None;
             }
             e.vb = instantaneous(vb, w, t);
             e.i = instantaneous(vb / z, w, t);
-            e.hist = self.ratio * e.g * e.vb + e.h2 * e.i;
+            e.refresh(self.ratio);
         }
         Some(())
     }
@@ -1195,7 +1229,7 @@ impl PortSet {
                 AnyPort::Rl(x) => {
                     x.set_phasor_state(v, None, w, t)?;
                 }
-                AnyPort::Rl1(x) => x.set_phasor_state(v, w, t)?,
+                AnyPort::Rl1(x) => x.set_phasor_state(v, None, w, t)?,
                 AnyPort::C(x) => x.set_phasor_state(v, w, t),
                 AnyPort::DiagGamma(x) => x.set_phasor_state(v, w, t),
                 AnyPort::G(_) => {}
