@@ -30,7 +30,7 @@
 //! assert!(sim.voltage(a).abs() < 0.5);
 //! ```
 
-use super::port::{instantaneous, series_incidence, CPort, GPort, RlPort, Rule};
+use super::port::{instantaneous, series_incidence, CPort, DiagC, GPort, RlPort, Rule};
 use super::{Component, EmtError, GROUND};
 use crate::impl_any;
 use crate::linalg::RMat;
@@ -277,7 +277,24 @@ impl Component for Inductor {
 #[derive(Debug, Clone)]
 pub struct ShuntCapacitance {
     name: String,
-    port: CPort,
+    port: CStore,
+}
+
+/// A [`ShuntCapacitance`]'s companion model: the general port, or (uncoupled, up to
+/// four conductors: filter capacitors, capacitor banks) the fixed-array one.
+#[derive(Debug, Clone)]
+enum CStore {
+    Port(CPort),
+    Diag(DiagC),
+}
+
+macro_rules! cstore {
+    ($s:expr, $p:ident => $e:expr) => {
+        match $s {
+            CStore::Port($p) => $e,
+            CStore::Diag($p) => $e,
+        }
+    };
 }
 
 impl ShuntCapacitance {
@@ -290,9 +307,18 @@ impl ShuntCapacitance {
                 "conductor counts and matrix order differ",
             ));
         }
-        let nodes: Vec<usize> = a.iter().chain(b).copied().collect();
-        let port = CPort::new(nodes, series_incidence(n), flat(c))
-            .ok_or_else(|| EmtError::bad(name, "non-finite C or too many conductors"))?;
+        let diagonal = (0..n).all(|i| (0..n).all(|j| i == j || c.get(i, j) == 0.0));
+        let diag: Vec<f64> = (0..n).map(|i| c.get(i, i)).collect();
+        let port =
+            match diagonal.then(|| DiagC::new(a, b, &diag)).flatten() {
+                Some(d) => CStore::Diag(d),
+                None => {
+                    let nodes: Vec<usize> = a.iter().chain(b).copied().collect();
+                    CStore::Port(CPort::new(nodes, series_incidence(n), flat(c)).ok_or_else(
+                        || EmtError::bad(name, "non-finite C or too many conductors"),
+                    )?)
+                }
+            };
         Ok(Self {
             name: name.into(),
             port,
@@ -301,12 +327,12 @@ impl ShuntCapacitance {
 
     /// Branch currents (a -> b), A.
     pub fn currents(&self) -> &[f64] {
-        self.port.currents()
+        cstore!(&self.port, p => p.currents())
     }
 
     /// Branch voltages `v_a - v_b`, V.
     pub fn voltages(&self) -> &[f64] {
-        self.port.branch_voltages()
+        cstore!(&self.port, p => p.branch_voltages())
     }
 }
 
@@ -315,27 +341,27 @@ impl Component for ShuntCapacitance {
         &self.name
     }
     fn set_step(&mut self, h: f64, rule: Rule) -> Result<(), EmtError> {
-        self.port.set_step(h, rule);
+        cstore!(&mut self.port, p => p.set_step(h, rule));
         Ok(())
     }
     fn stamp_matrix(&self, g: &mut Triplets<f64>) {
-        self.port.stamp_matrix(g);
+        cstore!(&self.port, p => p.stamp_matrix(g));
     }
     fn stamp_rhs(&self, _t: f64, rhs: &mut [f64]) {
-        self.port.stamp_rhs(rhs);
+        cstore!(&self.port, p => p.stamp_rhs(rhs));
     }
     fn update(&mut self, _t: f64, v: &[f64]) {
-        self.port.update(v);
+        cstore!(&mut self.port, p => p.update(v));
     }
     fn set_state_from_phasor(&mut self, v: &[Complex64], f: f64, t: f64) -> Result<(), EmtError> {
-        self.port.set_phasor_state(v, 2.0 * PI * f, t);
+        cstore!(&mut self.port, p => p.set_phasor_state(v, 2.0 * PI * f, t));
         Ok(())
     }
     fn nodal_currents(&self, _v: &[f64], out: &mut Vec<(usize, f64)>) {
-        self.port.nodal_currents(out);
+        cstore!(&self.port, p => p.nodal_currents(out));
     }
     fn stored_energy(&self) -> f64 {
-        self.port.energy()
+        cstore!(&self.port, p => p.energy())
     }
     impl_any!();
 }

@@ -961,6 +961,138 @@ impl DiagGammaPort {
     }
 }
 
+/// Up to four uncoupled capacitances `C_k` between nodes `a[k]` and `b[k]` (a wye
+/// filter capacitor, a capacitor bank): the equations of [`CPort`] with a diagonal C, in
+/// fixed arrays inside the element.
+#[derive(Debug, Clone)]
+pub struct DiagC {
+    n: usize,
+    a: [usize; 4],
+    b: [usize; 4],
+    c: [f64; 4],
+    g: [f64; 4],
+    ratio: f64,
+    i: [f64; 4],
+    vb: [f64; 4],
+    hist: [f64; 4],
+}
+
+impl DiagC {
+    /// Capacitances `c[k]` (F) between `a[k]` and `b[k]`; `None` unless 1 to 4 finite,
+    /// non-negative values with matching node lists.
+    pub fn new(a: &[usize], b: &[usize], c: &[f64]) -> Option<Self> {
+        let n = c.len();
+        if n == 0 || n > 4 || a.len() != n || b.len() != n {
+            return None;
+        }
+        if c.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+            return None;
+        }
+        let mut d = Self {
+            n,
+            a: [GROUND_NODE; 4],
+            b: [GROUND_NODE; 4],
+            c: [0.0; 4],
+            g: [0.0; 4],
+            ratio: 1.0,
+            i: [0.0; 4],
+            vb: [0.0; 4],
+            hist: [0.0; 4],
+        };
+        d.a[..n].copy_from_slice(a);
+        d.b[..n].copy_from_slice(b);
+        d.c[..n].copy_from_slice(c);
+        Some(d)
+    }
+
+    fn refresh(&mut self) {
+        for k in 0..self.n {
+            self.hist[k] = -self.g[k] * self.vb[k] - self.ratio * self.i[k];
+        }
+    }
+
+    /// Companion coefficients for step `h` and `rule`.
+    pub fn set_step(&mut self, h: f64, rule: Rule) {
+        let th = rule.theta();
+        for k in 0..self.n {
+            self.g[k] = self.c[k] / (th * h);
+        }
+        self.ratio = (1.0 - th) / th;
+        self.refresh();
+    }
+
+    /// Nodal conductance stamp.
+    pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
+        for k in 0..self.n {
+            let x = self.g[k];
+            if x != 0.0 {
+                g.push(self.a[k], self.a[k], x);
+                g.push(self.b[k], self.b[k], x);
+                g.push(self.a[k], self.b[k], -x);
+                g.push(self.b[k], self.a[k], -x);
+            }
+        }
+    }
+
+    /// History stamp.
+    #[inline]
+    pub fn stamp_rhs(&self, rhs: &mut [f64]) {
+        for k in 0..self.n {
+            rhs[self.a[k]] -= self.hist[k];
+            rhs[self.b[k]] += self.hist[k];
+        }
+    }
+
+    /// New state from the node voltages `v`.
+    #[inline]
+    pub fn update(&mut self, v: &[f64]) {
+        for k in 0..self.n {
+            let vb = v[self.a[k]] - v[self.b[k]];
+            let gv = self.g[k] * vb;
+            let i = gv + self.hist[k];
+            self.i[k] = i;
+            self.vb[k] = vb;
+            self.hist[k] = -gv - self.ratio * i;
+        }
+    }
+
+    /// Sinusoidal steady state of node phasors `v` at `w` (rad/s), time `t`.
+    pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
+        let j = Complex64::new(0.0, 1.0);
+        for k in 0..self.n {
+            let vb = v[self.a[k]] - v[self.b[k]];
+            self.vb[k] = instantaneous(vb, w, t);
+            self.i[k] = instantaneous(j * w * self.c[k] * vb, w, t);
+        }
+        self.refresh();
+    }
+
+    /// Electric energy `sum C v^2 / 2`, J.
+    pub fn energy(&self) -> f64 {
+        (0..self.n)
+            .map(|k| 0.5 * self.c[k] * self.vb[k] * self.vb[k])
+            .sum()
+    }
+
+    /// Appends (node, current drawn out of the node).
+    pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
+        for k in 0..self.n {
+            out.push((self.a[k], self.i[k]));
+            out.push((self.b[k], -self.i[k]));
+        }
+    }
+
+    /// Branch currents (a -> b), A.
+    pub fn currents(&self) -> &[f64] {
+        &self.i[..self.n]
+    }
+
+    /// Branch voltages `v_a - v_b`, V.
+    pub fn branch_voltages(&self) -> &[f64] {
+        &self.vb[..self.n]
+    }
+}
+
 /// One branch of an [`Rl1Bank`].
 #[derive(Debug, Clone)]
 struct Rl1 {
