@@ -867,13 +867,19 @@ impl GammaPort {
 /// a transformer's anti-floating susceptances at all its terminals).
 #[derive(Debug, Clone)]
 pub struct DiagGammaPort {
-    nodes: Vec<usize>,
-    gamma: Vec<f64>,
-    g: Vec<f64>,
+    e: Vec<DiagGamma1>,
     ratio: f64,
-    i: Vec<f64>,
-    vb: Vec<f64>,
-    hist: Vec<f64>,
+}
+
+/// One branch of a [`DiagGammaPort`], its data together (one record per branch).
+#[derive(Debug, Clone)]
+struct DiagGamma1 {
+    node: usize,
+    gamma: f64,
+    g: f64,
+    i: f64,
+    vb: f64,
+    hist: f64,
 }
 
 impl DiagGammaPort {
@@ -885,13 +891,19 @@ impl DiagGammaPort {
             return None;
         }
         Some(Self {
-            nodes,
-            gamma,
-            g: vec![0.0; n],
+            e: nodes
+                .iter()
+                .zip(&gamma)
+                .map(|(&node, &gamma)| DiagGamma1 {
+                    node,
+                    gamma,
+                    g: 0.0,
+                    i: 0.0,
+                    vb: 0.0,
+                    hist: 0.0,
+                })
+                .collect(),
             ratio: 1.0,
-            i: vec![0.0; n],
-            vb: vec![0.0; n],
-            hist: vec![0.0; n],
         })
     }
 
@@ -899,64 +911,70 @@ impl DiagGammaPort {
     pub fn set_step(&mut self, h: f64, rule: Rule) {
         let th = rule.theta();
         self.ratio = (1.0 - th) / th;
-        for k in 0..self.nodes.len() {
-            self.g[k] = th * h * self.gamma[k];
-            self.hist[k] = self.i[k] + self.ratio * self.g[k] * self.vb[k];
+        for e in &mut self.e {
+            e.g = th * h * e.gamma;
+            e.hist = e.i + self.ratio * e.g * e.vb;
         }
     }
 
     /// Nodal conductance stamp.
     pub fn stamp_matrix(&self, g: &mut Triplets<f64>) {
-        for (&n, &x) in self.nodes.iter().zip(&self.g) {
-            g.push(n, n, x);
+        for e in &self.e {
+            g.push(e.node, e.node, e.g);
         }
     }
 
     /// History current stamp.
     #[inline]
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
-        for (&n, &x) in self.nodes.iter().zip(&self.hist) {
-            rhs[n] -= x;
+        for e in &self.e {
+            rhs[e.node] -= e.hist;
         }
     }
 
     /// New state from the solution `v`.
     #[inline]
     pub fn update(&mut self, v: &[f64]) {
-        for k in 0..self.nodes.len() {
-            let vk = v[self.nodes[k]];
-            let gv = self.g[k] * vk;
-            let i = gv + self.hist[k];
-            self.i[k] = i;
-            self.vb[k] = vk;
-            self.hist[k] = i + self.ratio * gv;
+        let ratio = self.ratio;
+        for e in &mut self.e {
+            let vk = v[e.node];
+            let gv = e.g * vk;
+            let i = gv + e.hist;
+            e.i = i;
+            e.vb = vk;
+            e.hist = i + ratio * gv;
         }
     }
 
     /// Sinusoidal steady state of node phasors `v` at `w`, time `t`.
     pub fn set_phasor_state(&mut self, v: &[Complex64], w: f64, t: f64) {
-        for k in 0..self.nodes.len() {
-            let vp = v[self.nodes[k]];
-            let ip = vp * self.gamma[k] / Complex64::new(0.0, w);
-            self.vb[k] = instantaneous(vp, w, t);
-            self.i[k] = instantaneous(ip, w, t);
-            self.hist[k] = self.i[k] + self.ratio * self.g[k] * self.vb[k];
+        for e in &mut self.e {
+            let vp = v[e.node];
+            let ip = vp * e.gamma / Complex64::new(0.0, w);
+            e.vb = instantaneous(vp, w, t);
+            e.i = instantaneous(ip, w, t);
+            e.hist = e.i + self.ratio * e.g * e.vb;
         }
     }
 
     /// Appends (node, current drawn out of the node).
     pub fn nodal_currents(&self, out: &mut Vec<(usize, f64)>) {
-        for (&n, &i) in self.nodes.iter().zip(&self.i) {
-            out.push((n, i));
+        for e in &self.e {
+            out.push((e.node, e.i));
         }
     }
 
     /// Magnetic energy `sum i_k^2 / (2 gamma_k)`, J.
     pub fn energy(&self) -> f64 {
-        self.i
+        self.e
             .iter()
-            .zip(&self.gamma)
-            .map(|(i, g)| if *g > 0.0 { 0.5 * i * i / g } else { 0.0 })
+            .map(|e| {
+                if e.gamma > 0.0 {
+                    0.5 * e.i * e.i / e.gamma
+                } else {
+                    0.0
+                }
+            })
             .sum()
     }
 }
