@@ -476,8 +476,7 @@ impl GridFormingBess {
         let ioab = clarke(io);
         let (p, q) = power_alpha_beta([vab[0], vab[1]], [ioab[0], ioab[1]]);
         let out = self.droop.step(p, q, self.corr.0, self.corr.1);
-        let th = out.theta;
-        let (s_th, c_th) = th.sin_cos();
+        let (c_th, s_th) = out.cos_sin;
         // Park at +theta and -theta with one sin_cos.
         let pk = |x: [f64; 3]| [x[0] * c_th + x[1] * s_th, -x[0] * s_th + x[1] * c_th];
         let nk = |x: [f64; 3]| [x[0] * c_th - x[1] * s_th, x[0] * s_th + x[1] * c_th];

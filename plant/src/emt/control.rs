@@ -129,6 +129,61 @@ pub fn small_cos_sin(x: f64) -> (f64, f64) {
     )
 }
 
+/// Advances between exact `sin_cos` evaluations of a [`Rotor`].
+const ROTOR_RESYNC: u32 = 64;
+
+/// An angle in `[0, 2 pi)` with its cosine and sine, advanced by small increments: one
+/// polynomial rotation ([`small_cos_sin`]) per advance, and the exact `sin_cos` every
+/// 64 advances, so that the rounding of a product of rotations never accumulates
+/// (between two resynchronisations the pair stays within `1e-14` of the exact one).
+#[derive(Debug, Clone, Copy)]
+pub struct Rotor {
+    theta: f64,
+    c: f64,
+    s: f64,
+    n: u32,
+}
+
+impl Rotor {
+    /// At angle `theta_rad`.
+    pub fn new(theta_rad: f64) -> Self {
+        let theta = theta_rad.rem_euclid(2.0 * PI);
+        let (s, c) = theta.sin_cos();
+        Self { theta, c, s, n: 0 }
+    }
+
+    /// The angle, rad, in `[0, 2 pi)`.
+    pub fn theta(&self) -> f64 {
+        self.theta
+    }
+
+    /// `(cos, sin)` of the angle.
+    #[inline(always)]
+    pub fn cos_sin(&self) -> (f64, f64) {
+        (self.c, self.s)
+    }
+
+    /// Advances the angle by `d_rad` (a rotation by more than 0.1 rad is exact).
+    #[inline]
+    pub fn advance(&mut self, d_rad: f64) {
+        let mut th = self.theta + d_rad;
+        if th >= 2.0 * PI {
+            th -= 2.0 * PI;
+        } else if th < 0.0 {
+            th += 2.0 * PI;
+        }
+        self.theta = th;
+        self.n += 1;
+        if self.n >= ROTOR_RESYNC || d_rad.abs() > 0.1 {
+            let (s, c) = th.sin_cos();
+            (self.c, self.s, self.n) = (c, s, 0);
+        } else {
+            let (dc, ds) = small_cos_sin(d_rad);
+            (self.c, self.s) = (self.c * dc - self.s * ds, self.s * dc + self.c * ds);
+        }
+    }
+}
+
 /// Steady-state parts `(X, f_hz)` of a real signal `sum Re(X e^{j 2 pi f t})`.
 pub type SignalParts = [(Complex64, f64); 2];
 
@@ -484,6 +539,8 @@ pub struct DroopOutput {
     pub v_amp: f64,
     /// Reference angle for this sample, rad.
     pub theta: f64,
+    /// `(cos, sin)` of `theta`.
+    pub cos_sin: (f64, f64),
 }
 
 /// P-f and Q-V droop (DESIGN section 1): `w = w0 - np (P_f - P0) + dw`,
@@ -507,7 +564,7 @@ pub struct Droop {
     lp_p: LowPass,
     lp_q: LowPass,
     ts: f64,
-    theta: f64,
+    theta: Rotor,
 }
 
 impl Droop {
@@ -523,7 +580,7 @@ impl Droop {
             lp_p: LowPass::new(fc_hz, ts),
             lp_q: LowPass::new(fc_hz, ts),
             ts,
-            theta: 0.0,
+            theta: Rotor::new(0.0),
         }
     }
 
@@ -534,12 +591,13 @@ impl Droop {
         let qf = self.lp_q.step(q);
         let omega = self.w0 - self.np * (pf - self.p0) + dw;
         let v_amp = self.v0 - self.nq * (qf - self.q0) + dv;
-        let theta = self.theta;
-        self.theta = (self.theta + self.ts * omega).rem_euclid(2.0 * PI);
+        let now = self.theta;
+        self.theta.advance(self.ts * omega);
         DroopOutput {
             omega,
             v_amp,
-            theta,
+            theta: now.theta(),
+            cos_sin: now.cos_sin(),
         }
     }
 
@@ -552,7 +610,7 @@ impl Droop {
     pub fn set_state(&mut self, p: f64, q: f64, theta: f64) {
         self.lp_p.set(p);
         self.lp_q.set(q);
-        self.theta = theta.rem_euclid(2.0 * PI);
+        self.theta = Rotor::new(theta);
     }
 }
 
@@ -671,6 +729,33 @@ impl BessBase {
 
 #[cfg(test)]
 mod tests {
+
+    /// The rotor stays on the exact cosine and sine of its angle over 100 000 advances
+    /// of a drifting step (a droop frequency wandering around 60 Hz at 100 us), and its
+    /// angle equals the wrapped sum of the steps.
+    #[test]
+    fn rotor_tracks_its_angle() {
+        let mut r = Rotor::new(1.0);
+        let mut sum = 1.0f64;
+        let mut worst = 0.0f64;
+        for k in 0..100_000 {
+            let d = 1e-4 * 2.0 * PI * (60.0 + 0.5 * (k as f64 * 1e-3).sin());
+            r.advance(d);
+            sum += d;
+            let (c, s) = r.cos_sin();
+            let (se, ce) = r.theta().sin_cos();
+            worst = worst.max((c - ce).abs()).max((s - se).abs());
+            assert!(r.theta() >= 0.0 && r.theta() < 2.0 * PI);
+        }
+        assert!(worst < 1e-14, "rotor off its angle by {worst:e}");
+        let wrapped = sum.rem_euclid(2.0 * PI);
+        assert!(
+            (r.theta() - wrapped).abs() < 1e-9,
+            "{} vs {wrapped}",
+            r.theta()
+        );
+    }
+
     use super::*;
 
     const TS: f64 = DEFAULT_SAMPLE_S;

@@ -77,7 +77,7 @@
 //! assert_eq!(GridFollowingParams::default().i_max_pu, 1.1);
 //! ```
 
-use super::control::{complex_signal_parts, small_cos_sin, LowPass, Notch, Pi};
+use super::control::{complex_signal_parts, small_cos_sin, LowPass, Notch, Pi, Rotor};
 use super::loads::trapezoidal_mean_gain;
 use super::port::{instantaneous, Rule};
 use super::{Component, EmtError};
@@ -138,7 +138,8 @@ pub struct GridFollowingInverter {
     lp_d: LowPass,
     lp_q: LowPass,
     /// PLL angle for the next sample, rad.
-    theta_next: f64,
+    /// The angle of the next sample, with its rotor.
+    theta_next: Rotor,
     /// Angle, frequency and time of the last sample.
     theta_k: f64,
     /// `(cos, sin)` of `theta_k` (the rotor is advanced between samples by a
@@ -231,7 +232,7 @@ impl GridFollowingInverter {
             nq: Notch::new(f2, p.notch_q, p.sample_s),
             lp_d: LowPass::new(p.voltage_filter_hz, p.sample_s),
             lp_q: LowPass::new(p.voltage_filter_hz, p.sample_s),
-            theta_next: 0.0,
+            theta_next: Rotor::new(0.0),
             theta_k: 0.0,
             rot_k: (1.0, 0.0),
             inv_sample: 1.0 / params.sample_s,
@@ -462,7 +463,7 @@ impl Component for GridFollowingInverter {
             return;
         }
         self.next_sample += self.params.sample_s;
-        let th = self.theta_next;
+        let th = self.theta_next.theta();
         let g = 1.0 / (self.mean_gain * self.n_per);
         let mean: [f64; 3] = [0, 1, 2].map(|k| g * (0.5 * (self.v_last[k] + vn[k]) + self.acc[k]));
         self.v_last = vn;
@@ -493,11 +494,10 @@ impl Component for GridFollowingInverter {
             self.idq += (target - self.idq) * self.alpha;
         }
         self.theta_k = th;
-        let (s, c) = th.sin_cos();
-        self.rot_k = (c, s);
+        self.rot_k = self.theta_next.cos_sin();
         self.omega_k = omega;
         self.t_k = t;
-        self.theta_next = (th + self.params.sample_s * omega).rem_euclid(2.0 * PI);
+        self.theta_next.advance(self.params.sample_s * omega);
     }
     fn set_time(&mut self, t: f64) {
         self.next_sample = t + self.params.sample_s;
@@ -522,7 +522,7 @@ impl Component for GridFollowingInverter {
         self.rot_k = (c, s);
         self.omega_k = self.w0;
         self.t_k = t;
-        self.theta_next = (self.theta_k + ts * self.w0).rem_euclid(2.0 * PI);
+        self.theta_next = Rotor::new(self.theta_k + ts * self.w0);
         self.next_sample = t_next;
         self.t_now = t;
         self.pi.set_integrator(0.0);
