@@ -1,7 +1,7 @@
 //! EMT steps per second of the BESS plant at 50 us, best of several runs (the minimum
 //! wall time is the least disturbed by other load on the machine):
 //! `cargo run --release -p plant --example emt_speed [repeats]` (`EMT_SPEED_CASE=pcc`
-//! or `feeder` for one network only).
+//! or `feeder` for one network only, `EMT_SPEED_CONTROL=srf` or `rrf` for one scheme).
 //! The criterion benchmark (`cargo bench -p plant --bench emt -- plant_`) measures the
 //! same loops with statistics; this is for quick A/B comparisons of a change.
 
@@ -54,6 +54,10 @@ fn main() {
         }
         realise_currents(&mut case, PAPER_BEFORE_PU, 1.0).expect("operating point");
         for scheme in InnerLoop::ALL {
+            let want = std::env::var("EMT_SPEED_CONTROL").ok();
+            if want.as_deref().is_some_and(|w| w != scheme.label()) {
+                continue;
+            }
             let mut o = EmtPlantOptions::default();
             o.control.scheme = scheme;
             o.network.no_breakers = std::env::var("EMT_SPEED_NO_BREAKERS").is_ok();
