@@ -598,7 +598,11 @@ impl Component for PowerLoads {
             let j = x.j0 + x.dj * f;
             let i = SQRT_2 * (j.re * c - j.im * s);
             rhs[x.hi] -= i;
-            rhs[x.lo] += i;
+            // Most loads are wye to ground: no write there (a chain of read-modify-writes
+            // on the ground's entry would serialise the loop).
+            if x.lo != 0 {
+                rhs[x.lo] += i;
+            }
         }
     }
     fn update(&mut self, t: f64, v: &[f64]) {

@@ -1057,7 +1057,10 @@ impl DiagC {
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
         for k in 0..self.n {
             rhs[self.a[k]] -= self.hist[k];
-            rhs[self.b[k]] += self.hist[k];
+            // Capacitors to ground: no write there (see `Rl1Bank::stamp_rhs`).
+            if self.b[k] != GROUND_NODE {
+                rhs[self.b[k]] += self.hist[k];
+            }
         }
     }
 
@@ -1220,7 +1223,11 @@ impl Rl1Bank {
     pub fn stamp_rhs(&self, rhs: &mut [f64]) {
         for e in &self.e {
             for j in 0..4 {
-                rhs[e.n[j]] -= e.k[j] * e.src;
+                // Unused slots are the ground's (k = 0): no write there, which would
+                // chain the stores of every branch through one entry.
+                if e.n[j] != GROUND_NODE {
+                    rhs[e.n[j]] -= e.k[j] * e.src;
+                }
             }
         }
     }
