@@ -274,6 +274,38 @@ impl RlBank {
         self.slots.is_empty()
     }
 
+    /// Reorders the entries so that consecutive ones rarely share a node: the first and
+    /// the second half of each list interleaved. A network's lines come in feeder order
+    /// (each starting where the last ended), and a step that stamps line after line
+    /// into the same node waits on its own stores; interleaved, consecutive stamps land
+    /// on different nodes. The results change only by the order of summation.
+    pub fn interleave(&mut self) {
+        fn mix<T: Clone>(v: &mut Vec<T>) {
+            let h = v.len().div_ceil(2);
+            let (a, b) = v.split_at(h);
+            let mut out = Vec::with_capacity(v.len());
+            for k in 0..h {
+                out.push(a[k].clone());
+                if let Some(x) = b.get(k) {
+                    out.push(x.clone());
+                }
+            }
+            *v = out;
+        }
+        mix(&mut self.e1);
+        mix(&mut self.e2);
+        mix(&mut self.e3);
+        for (at, e) in self.e1.iter().enumerate() {
+            self.slots[e.slot].at = at;
+        }
+        for (at, e) in self.e2.iter().enumerate() {
+            self.slots[e.slot].at = at;
+        }
+        for (at, e) in self.e3.iter().enumerate() {
+            self.slots[e.slot].at = at;
+        }
+    }
+
     /// Entry of network element `index`, if in the bank.
     fn entry(&self, index: usize) -> Option<Slot> {
         self.ids

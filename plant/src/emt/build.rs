@@ -294,6 +294,7 @@ impl Circuit {
             map.line_shunts.push(self.add(sc));
         }
         if !rl_bank.is_empty() {
+            rl_bank.interleave();
             let id = self.add(rl_bank);
             map.lines.extend(banked_lines.into_iter().map(|i| (i, id)));
             map.lines.sort_by_key(|e| e.0);
