@@ -326,6 +326,11 @@ impl Pi {
     pub fn step(&mut self, e: f64) -> f64 {
         let cand = self.integ + 0.5 * self.ki * self.ts * (e + self.e_prev);
         self.e_prev = e;
+        if self.u_min == f64::NEG_INFINITY && self.u_max == f64::INFINITY {
+            // Unlimited: the clamps below are identities.
+            self.integ = cand;
+            return self.kp * e + cand;
+        }
         let u = self.kp * e + cand;
         let (lo, hi) = (self.u_min, self.u_max);
         let moving_out = (u > hi && cand > self.integ) || (u < lo && cand < self.integ);
