@@ -346,6 +346,15 @@ fn dense_pays(n: usize, nnz_l: usize) -> bool {
 fn dense_solve(inv: &[f64], b: &[f64], out: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
+        if b.len() <= 16
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the processor has AVX2 and FMA (checked just above); `inv` holds
+            // 16 rows per column (`dense_stride`), asserted inside.
+            unsafe { dense16_avx2(inv, b, out) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor has AVX2 (checked at run time just above).
             unsafe { dense_solve_avx2(inv, b, out) };
@@ -370,6 +379,42 @@ fn dense_stride(n: usize) -> usize {
         16
     } else {
         n
+    }
+}
+
+/// The product for up to 16 unknowns on four AVX registers of accumulators (one fused
+/// multiply-add per column and four rows), the result written with masked stores (no
+/// copy through memory). With FMA the rounding differs from the generic path's in the
+/// last bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dense16_avx2(inv: &[f64], b: &[f64], out: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let n = b.len();
+    assert!(n <= 16 && out.len() == n && inv.len() >= 16 * n);
+    let mut acc = [_mm256_setzero_pd(); 4];
+    for (j, &bj) in b.iter().enumerate() {
+        let x = _mm256_set1_pd(bj);
+        // SAFETY: column j is inv[16 j..16 j + 16] (asserted length).
+        let col = inv.as_ptr().add(16 * j);
+        for (q, a) in acc.iter_mut().enumerate() {
+            *a = _mm256_fmadd_pd(_mm256_loadu_pd(col.add(4 * q)), x, *a);
+        }
+    }
+    for (q, a) in acc.iter().enumerate() {
+        let rem = n.saturating_sub(4 * q).min(4) as i64;
+        if rem == 0 {
+            break;
+        }
+        // Lanes below `rem` are stored; masked-off lanes are neither written nor
+        // faulted on.
+        let mask = _mm256_set_epi64x(
+            if rem > 3 { -1 } else { 0 },
+            if rem > 2 { -1 } else { 0 },
+            if rem > 1 { -1 } else { 0 },
+            -1,
+        );
+        _mm256_maskstore_pd(out.as_mut_ptr().add(4 * q), mask, *a);
     }
 }
 
