@@ -269,7 +269,7 @@ pub fn clarke(abc: [f64; 3]) -> [f64; 3] {
     [
         two_thirds * (a - 0.5 * b - 0.5 * c),
         two_thirds * SQRT3_2 * (b - c),
-        (a + b + c) / 3.0,
+        (a + b + c) * (1.0 / 3.0),
     ]
 }
 

@@ -124,8 +124,10 @@ impl Biquad {
 pub fn small_cos_sin(x: f64) -> (f64, f64) {
     let x2 = x * x;
     (
-        1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 / 720.0)),
-        x * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 / 5040.0))),
+        // Products with the constants' reciprocals (folded at compile time), not
+        // divisions: two divisions would be the longest latency of the step.
+        1.0 - x2 * (0.5 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0))),
+        x * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0)))),
     )
 }
 
@@ -678,8 +680,9 @@ impl Secondary {
     /// One sample: measured frequency (rad/s) and voltage amplitude (V) in, corrections
     /// `(dw rad/s, dV V)` out.
     pub fn step(&mut self, omega: f64, v_amp: f64) -> (f64, f64) {
-        let ef = (self.w_ref - omega) / self.w_base;
-        let ev = (self.v_ref - v_amp) / self.v_base;
+        // Bases fixed at construction: multiply by their reciprocals.
+        let ef = (self.w_ref - omega) * (1.0 / self.w_base);
+        let ev = (self.v_ref - v_amp) * (1.0 / self.v_base);
         (
             self.f_pi.step(ef) * self.w_base,
             self.v_pi.step(ev) * self.v_base,
