@@ -882,13 +882,17 @@ mod tests {
         lu.solve_with_work(&mut x, &mut work);
         let mut y = vec![0.0; n];
         dense_solve(&inv, &b, &mut y);
+        // The portable path too (what a processor without AVX2 runs).
+        let mut z = vec![0.0; n];
+        dense_solve_generic(&inv, &b, &mut z);
         for i in 0..n {
-            assert!(
-                (x[i] - y[i]).abs() < 1e-13 * x[i].abs().max(1.0),
-                "{i}: {} {}",
-                x[i],
-                y[i]
-            );
+            for (label, w) in [("dispatched", y[i]), ("generic", z[i])] {
+                assert!(
+                    (x[i] - w).abs() < 1e-13 * x[i].abs().max(1.0),
+                    "{label} {i}: {} {w}",
+                    x[i]
+                );
+            }
         }
     }
 }
