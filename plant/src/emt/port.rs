@@ -19,6 +19,11 @@
 //! The nodal stamp is `K^T G K`; the right-hand side gets `-K^T (G e' + I_h)`. Everything
 //! that does not depend on the new solution is computed in `update`/`refresh`, so a step
 //! costs `m` additions in `stamp_rhs` and `O(nb m + nb^2)` in `update`.
+//!
+//! The common small cases have fixed-size forms with the same equations and no heap
+//! indirection per step: [`Rl1Bank`] (one-branch R-L ports in an array, with optional
+//! series EMF: two-winding transformer leakages, an inverter's filter), [`DiagC`]
+//! (uncoupled capacitances), [`DiagGammaPort`] (inverse inductances to ground).
 
 use crate::linalg::CMat;
 use crate::sparse::Triplets;

@@ -20,7 +20,9 @@
 //! capacitance. `Gamma` and `C` are positive semi-definite and may be singular: with
 //! `Y1 = 0` (a zigzag grounding transformer) `Gamma = w0 |b0| P0` has rank one, a path for
 //! the zero sequence only, which an inductance matrix (an [`super::port::RlPort`]) could
-//! not represent. The `Gamma` part is an [`GammaPort`] (trapezoidal on `int v`).
+//! not represent. The `Gamma` and `C` parts are kept as sequence matrices `x1 P1 + x0 P0`
+//! (the equations of [`super::port::GammaPort`] and [`super::port::CPort`], trapezoidal,
+//! with three multiply-adds per product instead of nine).
 //!
 //! ```
 //! use num_complex::Complex64;
