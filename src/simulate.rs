@@ -92,6 +92,16 @@ pub enum NetworkChoice {
     Feeder,
 }
 
+impl NetworkChoice {
+    /// The `--network` value.
+    pub fn label(self) -> &'static str {
+        match self {
+            NetworkChoice::Pcc => "pcc",
+            NetworkChoice::Feeder => "feeder",
+        }
+    }
+}
+
 /// The event, checked.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
@@ -162,14 +172,10 @@ impl SimulateArgs {
             }
             e => bail!("--event {e}: load-step or trip"),
         };
-        let schemes = match self.control.as_str() {
-            "both" => InnerLoop::ALL.to_vec(),
-            s => vec![InnerLoop::from_label(s).context("--control: srf, rrf or both")?],
-        };
-        let network = match self.network.as_str() {
-            "pcc" => NetworkChoice::Pcc,
-            "feeder" => NetworkChoice::Feeder,
-            n => bail!("--network {n}: pcc or feeder"),
+        let schemes = parse_schemes(&self.control)?;
+        let network = match parse_networks(&self.network)?.as_slice() {
+            [one] => *one,
+            _ => bail!("--network {}: pcc or feeder", self.network),
         };
         if !(self.step_at.is_finite() && self.step_at >= 0.05) {
             bail!("--step-at must be at least 0.05 s, got {}", self.step_at);
@@ -209,6 +215,24 @@ impl SimulateArgs {
             out: self.out,
         })
     }
+}
+
+/// `--control`: `srf`, `rrf` or `both`.
+fn parse_schemes(control: &str) -> Result<Vec<InnerLoop>> {
+    Ok(match control {
+        "both" => InnerLoop::ALL.to_vec(),
+        s => vec![InnerLoop::from_label(s).context("--control: srf, rrf or both")?],
+    })
+}
+
+/// `--network`: `pcc`, `feeder` or `both`.
+fn parse_networks(network: &str) -> Result<Vec<NetworkChoice>> {
+    Ok(match network {
+        "pcc" => vec![NetworkChoice::Pcc],
+        "feeder" => vec![NetworkChoice::Feeder],
+        "both" => vec![NetworkChoice::Pcc, NetworkChoice::Feeder],
+        n => bail!("--network {n}: pcc, feeder or both"),
+    })
 }
 
 /// The EMT options from the scenario's BESS section (gains per unit on its base).
@@ -300,10 +324,7 @@ pub fn run(c: SimulateConfig) -> Result<()> {
     let t0 = Instant::now();
     let pts = operating_points(&c)?;
     let (i_base, v_base) = load_step::current_base(&pts.before, &pts.state_before);
-    let net_label = match c.network {
-        NetworkChoice::Pcc => "pcc",
-        NetworkChoice::Feeder => "feeder",
-    };
+    let net_label = c.network.label();
     let what = match &c.event {
         Event::LoadStep => {
             format!("BESS in-phase currents {PAPER_BEFORE_PU:?} -> {PAPER_AFTER_PU:?} pu")
@@ -664,16 +685,8 @@ impl BenchEmtConfig {
             bail!("scenario file {} does not exist", scenario.display());
         }
         let scenario = Scenario::from_file(scenario)?;
-        let networks = match network {
-            "pcc" => vec![NetworkChoice::Pcc],
-            "feeder" => vec![NetworkChoice::Feeder],
-            "both" => vec![NetworkChoice::Pcc, NetworkChoice::Feeder],
-            n => bail!("--network {n}: pcc, feeder or both"),
-        };
-        let schemes = match control {
-            "both" => InnerLoop::ALL.to_vec(),
-            s => vec![InnerLoop::from_label(s).context("--control: srf, rrf or both")?],
-        };
+        let networks = parse_networks(network)?;
+        let schemes = parse_schemes(control)?;
         if !(simulated_s.is_finite() && (0.001..=10.0).contains(&simulated_s)) {
             bail!("--simulated-s must be in [0.001, 10], got {simulated_s}");
         }
@@ -713,10 +726,7 @@ pub fn bench(c: &BenchEmtConfig) -> Result<()> {
                 best = best.min(t0.elapsed().as_secs_f64());
             }
             let rate = steps as f64 / best.max(1e-12);
-            let label = match network {
-                NetworkChoice::Pcc => "pcc",
-                NetworkChoice::Feeder => "feeder",
-            };
+            let label = network.label();
             rows.push((
                 label,
                 scheme.label(),

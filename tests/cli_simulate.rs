@@ -164,16 +164,18 @@ fn simulate_trip_settles_on_the_power_flow_without_the_tripped_load() {
         .iter()
         .map(|x| x.as_f64().unwrap())
         .collect();
+    // Measured: 4e-7 pu, 2.4e-6 pu and 4e-4 points from the phasor solution; the bounds
+    // (2e-5 pu, 0.01 points) are a tenth of the V2 and V0 the trip moves through.
     assert!(
-        (fin[1] - f(after, "v2_pu")).abs() < 2e-4,
+        (fin[1] - f(after, "v2_pu")).abs() < 2e-5,
         "V2 {fin:?} vs {after}"
     );
     assert!(
-        (fin[2] - f(after, "v0_pu")).abs() < 2e-4,
+        (fin[2] - f(after, "v0_pu")).abs() < 2e-5,
         "V0 {fin:?} vs {after}"
     );
     assert!(
-        (fin[3] - f(after, "vuf_pct")).abs() < 0.02,
+        (fin[3] - f(after, "vuf_pct")).abs() < 0.01,
         "VUF {fin:?} vs {after}"
     );
 }

@@ -443,6 +443,15 @@ impl Network {
         self.transformers.iter().find(|t| t.name == name)
     }
 
+    /// Index of the enabled load `name` or `Load.name` (case-insensitive), if any.
+    pub fn load_index(&self, name: &str) -> Option<usize> {
+        let lower = name.to_ascii_lowercase();
+        let bare = lower.strip_prefix("load.").unwrap_or(&lower);
+        self.loads
+            .iter()
+            .position(|l| l.enabled && l.name.eq_ignore_ascii_case(bare))
+    }
+
     /// Disables the element `Class.name` (case-insensitive; classes Vsource, Line,
     /// Transformer, Load, Capacitor, RegControl). Returns false when there is no such
     /// element.

@@ -165,16 +165,14 @@ impl LoadStep {
     pub fn tripped_case(&self, case: &PlantCase) -> Result<(PlantCase, PccState), EmtError> {
         let mut after = case.clone();
         let net = after.pf.network();
-        let mut off = Vec::new();
-        for name in &self.open_loads {
-            let bare = name.strip_prefix("Load.").unwrap_or(name);
-            let i = net
-                .loads
-                .iter()
-                .position(|l| l.enabled && l.name.eq_ignore_ascii_case(bare))
-                .ok_or_else(|| EmtError::bad(name, "no such load in service"))?;
-            off.push(i);
-        }
+        let off = self
+            .open_loads
+            .iter()
+            .map(|name| {
+                net.load_index(name)
+                    .ok_or_else(|| EmtError::bad(name, "no such load in service"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         for i in off {
             after.pf.set_load_power(i, 0.0, 0.0);
         }

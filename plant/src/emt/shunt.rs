@@ -21,8 +21,9 @@
 //! `Y1 = 0` (a zigzag grounding transformer) `Gamma = w0 |b0| P0` has rank one, a path for
 //! the zero sequence only, which an inductance matrix (an [`super::port::RlPort`]) could
 //! not represent. The `Gamma` and `C` parts are kept as sequence matrices `x1 P1 + x0 P0`
-//! (the equations of [`super::port::GammaPort`] and [`super::port::CPort`], trapezoidal,
-//! with three multiply-adds per product instead of nine).
+//! (theta rule: `Gamma`: `i' = G v' + I_h`, `G = theta h Gamma`,
+//! `I_h = i + ((1 - theta)/theta) G v`; `C` as [`super::port::CPort`]), three
+//! multiply-adds per product instead of nine.
 //!
 //! ```
 //! use num_complex::Complex64;
