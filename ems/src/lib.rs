@@ -33,6 +33,7 @@ pub mod report;
 pub mod run_report;
 pub mod scenario;
 pub mod svg;
+pub mod variation;
 pub mod verify;
 pub mod voltage;
 

@@ -30,8 +30,9 @@
 //!    the interval mean cannot see: the variation inside the interval, PV held under its
 //!    set point, the transients) updates a per-phase bias with gain `ems.bias_gain`; the
 //!    bias is added to the losses (vars) of every interval of the following horizons.
-//! 3. *Margins*: the unbalance limit starts [`VUF_ALLOWANCE`] below the limit (the spread
-//!    of the steps around the interval mean); when the plant measured a VUF above the
+//! 3. *Margins*: the unbalance limit starts at the limit times the profiles' unbalance
+//!    factor `1 / (1 + r_L)` ([`crate::variation`]: the steps' unbalanced load rises
+//!    above its interval mean); when the plant measured a VUF above the
 //!    limit in an interval, the
 //!    unbalance limit of all following plans (the PUF limit, or the cone's bound) is
 //!    scaled by `limit / measured` (with 1 % to spare); likewise the rating when a
@@ -40,6 +41,12 @@
 //!    margins stay (the model's VUF error is systematic); the rating margin, set by PV
 //!    falling inside an interval, relaxes by [`MARGIN_RELAX`] after each interval within
 //!    the rating.
+//!
+//! *Reserve* ([`crate::problem::Reserve`]): every interval of a horizon keeps per-phase
+//! headroom, within the inverter's short-time rating, for the load rising by `r_L` and the
+//! PV falling by `r_G` inside it, and the SOC limits move inwards by the profiles' SOC
+//! dip and rise, so that what changes before the next dispatch stays within what the
+//! hardware carries.
 //!
 //! Discrete block groups keep a minimum on and off time: after a change of level the level
 //! is held (through [`DispatchProblem::shed_fixed`]) for `ems.block_min_off_s` when more
@@ -57,10 +64,11 @@
 use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant, PlantInterval};
 use crate::groups::{LoadGroup, ShedMode};
 use crate::problem::{
-    DispatchProblem, GroupSeries, PlanStatus, ProblemError, Resolver, SequenceCone, SocTarget,
-    SolveOptions, TerminalSoc,
+    DispatchProblem, GroupSeries, PlanStatus, ProblemError, Reserve, Resolver, SequenceCone,
+    SocTarget, SolveOptions, TerminalSoc,
 };
 use crate::scenario::{LimitModel, Scenario};
+use crate::variation::Variation;
 use plant::network::Network;
 use plant::unbalance;
 use std::time::Instant;
@@ -68,11 +76,6 @@ use std::time::Instant;
 /// The plan's BESS powers and the plant model's agree within this fraction of the
 /// per-phase rating before the coupling of the present interval stops.
 pub const COUPLING_TOL: f64 = 0.005;
-
-/// The unbalance limit of every plan starts this fraction below the limit: the plan sees
-/// interval means, the plant's 1-minute steps scatter around them (on the IEEE 123 day the
-/// step VUF exceeds the interval-mean VUF by up to about 0.5 % of itself).
-pub const VUF_ALLOWANCE: f64 = 0.01;
 
 /// After an interval within the rating, the rating margin relaxes by this fraction
 /// towards none (a margin learnt from a one-off PV dip fades within about an hour at
@@ -332,6 +335,10 @@ pub struct RealTime {
     vplan: Option<day_ahead::VoltagePlan>,
     /// The set point nominal, pu.
     v_nominal_pu: f64,
+    /// The profiles' within-interval variation the plans cover.
+    variation: Variation,
+    /// The inverter's short-time rating per phase, kVA (the reserve's limit).
+    s_short_phase_kva: f64,
 }
 
 impl RealTime {
@@ -356,7 +363,7 @@ impl RealTime {
             soc_kwh: b.e_kwh * b.soc_initial_pct / 100.0,
             p_bias_kw: [0.0; 3],
             q_bias_kvar: [0.0; 3],
-            unbalance_scale: 1.0 - VUF_ALLOWANCE,
+            unbalance_scale: 1.0,
             rating_scale: 1.0,
             soc_margin_pct: [0.0; 2],
             last_p_kw: da.problem.initial_p_kw,
@@ -400,7 +407,24 @@ impl RealTime {
             taps: None,
             vplan,
             v_nominal_pu: s.bess.v_setpoint_pu,
+            variation: Variation::none(),
+            s_short_phase_kva: s.bess.rating_kva / 3.0 * s.bess.overload_current_pu
+                / s.bess.current_limit_pu,
         })
+    }
+
+    /// Plans from now on cover the within-interval variation `v` (margins and reserve,
+    /// module doc); before the first dispatch it also sets the starting unbalance margin.
+    pub fn set_variation(&mut self, v: Variation) {
+        if self.state.next_interval == 0 {
+            self.state.unbalance_scale = v.unbalance_factor();
+        }
+        self.variation = v;
+    }
+
+    /// The within-interval variation the plans cover.
+    pub fn variation(&self) -> &Variation {
+        &self.variation
     }
 
     /// The regulators' taps as measured on the plant, for the model of the next
@@ -486,8 +510,9 @@ impl RealTime {
         // the first interval, or the plan says by how much it cannot be.)
         let b = &mut pr.bess;
         let soc0 = 100.0 * st.soc_kwh / b.e_kwh;
-        let lo = b.soc_min_pct + st.soc_margin_pct[0];
-        let hi = b.soc_max_pct - st.soc_margin_pct[1];
+        let v = &self.variation;
+        let lo = b.soc_min_pct + st.soc_margin_pct[0] + 100.0 * v.soc_dip_kwh / b.e_kwh;
+        let hi = b.soc_max_pct - st.soc_margin_pct[1] - 100.0 * v.soc_rise_kwh / b.e_kwh;
         if lo < hi {
             b.soc_min_pct = lo;
             b.soc_max_pct = hi;
@@ -504,6 +529,14 @@ impl RealTime {
         } else {
             TerminalSoc::Free
         };
+        if v.load_rise > 0.0 || v.pv_drop > 0.0 {
+            pr.reserve = Some(Reserve {
+                load_rise: v.load_rise,
+                pv_drop: v.pv_drop,
+                s_phase_kva: self.s_short_phase_kva * st.rating_scale,
+                intervals: end - t,
+            });
+        }
         // PUF limit: the same absolute power unbalance on the scaled rating.
         pr.puf_max = da.puf_max.map(|p| p * st.unbalance_scale / st.rating_scale);
         // The PUF basis's offsets from the meter, as the day-ahead plan found them.
@@ -631,7 +664,15 @@ impl RealTime {
                     &mut v_fit,
                 )
             });
-            let v_ok = vrows.is_none() || v_fit.confirmed();
+            // Nodes near a limit enter the plan at least once: the plant's check is of
+            // the plan's point, the rows also hold the reserve's.
+            let v_ok = match &vrows {
+                None => true,
+                Some(rows) => {
+                    v_fit.confirmed()
+                        && (rows.is_empty() || pr.voltage.first().is_some_and(|r| !r.is_empty()))
+                }
+            };
             let mut loss = [0.0; 3];
             let mut qf = [0.0; 3];
             let mut err = 0.0f64;
@@ -802,7 +843,13 @@ impl RealTime {
         }
         // Rating: the plant exceeded S/3 by what the plan (at its scaled rating) did not
         // foresee; the next plans keep that much (plus 0.1 %) below S/3.
-        let s_phase = self.da.problem.bess.phase_rating_kva();
+        // With a reserve the plans foresee the step loading up to the short-time rating.
+        let v = &self.variation;
+        let s_phase = if v.load_rise > 0.0 || v.pv_drop > 0.0 {
+            self.s_short_phase_kva
+        } else {
+            self.da.problem.bess.phase_rating_kva()
+        };
         if m.s_max_kva > s_phase {
             let unforeseen = m.s_max_kva - s_phase * st.rating_scale;
             st.rating_scale = st

@@ -480,6 +480,10 @@ pub struct EmsSection {
     pub voltage_screen_pu: f64,
     /// Plan: re-linearisations of the node voltages at most (with the plant coupling).
     pub voltage_passes: usize,
+    /// Quantile over the window's intervals of the profiles' within-interval variation
+    /// that the plans' margins and reserves cover ([`crate::variation`]), 0..=1; 0
+    /// plans on interval means alone.
+    pub reserve_quantile: f64,
     /// Alarm level below range A (ANSI C84.1 range B: 0.917 pu), pu.
     pub v_alarm_min_pu: f64,
     /// Alarm level above range A (range B: 1.058 pu), pu.
@@ -523,6 +527,7 @@ impl Default for EmsSection {
             voltage_in_plan: false,
             voltage_screen_pu: 0.01,
             voltage_passes: 6,
+            reserve_quantile: 0.95,
             v_alarm_min_pu: 0.917,
             v_alarm_max_pu: 1.058,
             f_min_hz: 59.5,
@@ -996,6 +1001,12 @@ impl Scenario {
                     "the alarm levels must lie outside range A: {} <= {} and {} <= {}",
                     e.v_alarm_min_pu, e.v_min_pu, e.v_max_pu, e.v_alarm_max_pu
                 ),
+            ));
+        }
+        if !(0.0..=1.0).contains(&e.reserve_quantile) {
+            return Err(self.err(
+                "ems.reserve_quantile",
+                format!("must be within 0..=1, got {}", e.reserve_quantile),
             ));
         }
         if !(0.0..=0.1).contains(&e.voltage_screen_pu) {

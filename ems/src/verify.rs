@@ -21,8 +21,9 @@
 //!    efficiencies;
 //! 5. every limit exceeded at a step is a [`Violation`] with its time, kind, value, limit
 //!    and cause: `vuf` (VUF above `ems.vuf_limit_pct`), `voltage` (a node outside
-//!    `ems.v_min_pu..ems.v_max_pu`, ANSI C84.1 range A by default), `loading` (a phase's
-//!    |S| above S/3), `soc` (outside the SOC limits), `frequency` (outside
+//!    `ems.v_min_pu..ems.v_max_pu`, ANSI C84.1 range A by default), `loading` (the inverter's
+//!    current above its continuous limit once the short-time allowance is used up, or
+//!    current-limited; an EMT window's |S| above the short-time rating), `soc` (outside the SOC limits), `frequency` (outside
 //!    `ems.f_min_hz..ems.f_max_hz`);
 //! 6. the scheduler observes the measurement ([`crate::real_time::Measured`]).
 //!
@@ -38,6 +39,7 @@ use crate::hardware::{Charge, Event, Hardware, HardwareSettings, HardwareState, 
 use crate::profile::{self, ProfileError, ProfileKind, Resampled};
 use crate::real_time::{Actual, Dispatch, Measured, RealTime, RealTimeError, RealTimeState};
 use crate::scenario::Scenario;
+use crate::variation::Variation;
 use num_complex::Complex64;
 use std::path::Path;
 use std::time::Instant;
@@ -194,6 +196,9 @@ pub struct StepRecord {
     pub i_max_pu: f64,
     /// Lowest inverter EMF scale (1: not current-limited).
     pub emf_scale: f64,
+    /// The inverter's short-time overload allowance left at the step's end, s.
+    #[serde(default)]
+    pub overload_left_s: f64,
 }
 
 /// What an EMT window measured.
@@ -300,6 +305,10 @@ pub struct VerifySettings {
     pub soc_range_pct: (f64, f64),
     /// Per-phase rating, kVA.
     pub s_phase_kva: f64,
+    /// The inverter's continuous current limit, pu of its rated current.
+    pub i_continuous_pu: f64,
+    /// Its short-time limit, pu (while the overload allowance lasts).
+    pub i_short_time_pu: f64,
     /// Capacity, kWh.
     pub e_kwh: f64,
     /// Charging efficiency.
@@ -323,6 +332,8 @@ impl VerifySettings {
             f_nominal_hz: b.f_setpoint_hz,
             soc_range_pct: (b.soc_min_pct, b.soc_max_pct),
             s_phase_kva: b.rating_kva / 3.0,
+            i_continuous_pu: b.current_limit_pu,
+            i_short_time_pu: b.overload_current_pu,
             e_kwh: b.energy_kwh,
             eta_charge: b.charge_efficiency,
             eta_discharge: b.discharge_efficiency,
@@ -480,7 +491,18 @@ impl ClosedLoop {
         let hw_settings = HardwareSettings::new(s, &groups).map_err(VerifyError::Input)?;
         let soc0_kwh = s.bess.energy_kwh * s.bess.soc_initial_pct / 100.0;
         let hw = Hardware::new(hw_settings, soc0_kwh, &plant);
-        let rt = RealTime::new(s, &feeder, &groups, da).map_err(Box::new)?;
+        let mut rt = RealTime::new(s, &feeder, &groups, da).map_err(Box::new)?;
+        // The plans cover the actual profiles' own within-interval variation.
+        let load_kw: Vec<f64> = steps.iter().map(|x| x.group_kw.iter().sum()).collect();
+        let pv_kw: Vec<f64> = steps.iter().map(|x| x.pv_avail_kw).collect();
+        rt.set_variation(Variation::of_steps(
+            &load_kw,
+            &pv_kw,
+            ns,
+            settings.step_s,
+            s.ems.reserve_quantile,
+            (s.bess.charge_efficiency, s.bess.discharge_efficiency),
+        ));
         Ok(Self {
             hw,
             rt,
@@ -651,6 +673,7 @@ impl ClosedLoop {
                 dark_s: out.dark_s,
                 i_max_pu: out.i_max_pu,
                 emf_scale: out.emf_scale,
+                overload_left_s: self.hw.state.overload.remaining_s,
             };
             if !dark {
                 self.check_step(t, &rec, &mut violations);
@@ -814,7 +837,12 @@ impl ClosedLoop {
                 format!("node {} above range", r.v_max_node),
             );
         }
-        if r.s_max_kva > s.s_phase_kva {
+        // Loading: the inverter's current above its continuous limit is a violation only
+        // beyond what its short-time overload allows (the allowance ran out, or the
+        // current limit had to act); within the allowance it is an `overload` event.
+        let beyond = r.i_max_pu > s.i_continuous_pu * (1.0 + 1e-9)
+            && (r.overload_left_s <= 0.0 || r.emf_scale < 1.0 - 1e-9);
+        if beyond {
             let k = (0..3)
                 .max_by(|&a, &b| {
                     r.p_kw[a]
@@ -822,13 +850,18 @@ impl ClosedLoop {
                         .total_cmp(&r.p_kw[b].hypot(r.q_kvar[b]))
                 })
                 .unwrap_or(0);
+            let why = if r.emf_scale < 1.0 - 1e-9 {
+                "current-limited"
+            } else {
+                "overload allowance used up"
+            };
             v(
                 ViolationKind::Loading,
-                r.s_max_kva,
-                s.s_phase_kva,
-                "kVA",
+                r.i_max_pu,
+                s.i_continuous_pu,
+                "pu",
                 format!(
-                    "BESS phase {} at {:.0} kW, {:.0} kvar",
+                    "inverter current {why}: BESS phase {} at {:.0} kW, {:.0} kvar",
                     ['a', 'b', 'c'][k],
                     r.p_kw[k],
                     r.q_kvar[k]
@@ -927,13 +960,15 @@ impl ClosedLoop {
                 "PCC overvoltage",
             );
         }
-        if e.s_max_kva > s.s_phase_kva {
+        // A window lasts well under the short-time allowance: its transient loading is a
+        // violation above the short-time limit (at 1 pu voltage, kVA in proportion).
+        if e.s_max_kva > s.s_phase_kva * s.i_short_time_pu {
             v(
                 ViolationKind::Loading,
                 e.s_max_kva,
-                s.s_phase_kva,
+                s.s_phase_kva * s.i_short_time_pu,
                 "kVA",
-                "BESS phase overload",
+                "BESS phase above its short-time rating",
             );
         }
     }

@@ -431,6 +431,79 @@ pub(super) fn build(
                 }
             }
         }
+        // Reserve: the operating point after the load rises and the PV falls.
+        if let Some(rs) = pr.reserve.filter(|r| t < r.intervals) {
+            let s_res = rs.s_phase_kva / pb;
+            for k in 0..3 {
+                // P' = P + r_L served_k + r_G (PV - c) / 3 = P + dp_x . x + dp_c c + dp0.
+                let mut dp: Vec<(usize, f64)> = Vec::with_capacity(pr.groups.len() + 2);
+                let mut dq: Vec<(usize, f64)> = Vec::with_capacity(pr.groups.len() + 1);
+                let mut dp0 = rs.pv_drop * pv / 3.0;
+                let mut dq0 = 0.0;
+                for (gi, g) in pr.groups.iter().enumerate() {
+                    let (d, dqk) = (g.p_kw[t][k] / pb, g.q_kvar[t][k] / pb);
+                    let served = match shed[gi][t] {
+                        Shed::Var(j) => {
+                            dp.push((j, -rs.load_rise * d));
+                            dq.push((j, -rs.load_rise * dqk));
+                            1.0
+                        }
+                        Shed::Fixed(v) => 1.0 - v,
+                    };
+                    dp0 += rs.load_rise * served * d;
+                    dq0 += rs.load_rise * served * dqk;
+                }
+                dp.push((c0 + t, -rs.pv_drop / 3.0));
+                match pr.rating {
+                    RatingModel::Polygon { sides } => {
+                        let nn = sides as f64;
+                        let r_in = s_res * (std::f64::consts::PI / nn).cos();
+                        for i in 0..sides {
+                            let th = (2 * i + 1) as f64 * std::f64::consts::PI / nn;
+                            let (cs, sn) = (th.cos(), th.sin());
+                            let mut row = vec![(p(t, k), cs), (qv(t, k), sn)];
+                            row.extend(dp.iter().map(|&(j, a)| (j, cs * a)));
+                            row.extend(dq.iter().map(|&(j, a)| (j, sn * a)));
+                            if slack {
+                                row.push((s_rat0 + 3 * t + k, -1.0));
+                            }
+                            let r = ineq.push(&row, r_in - cs * dp0 - sn * dq0);
+                            ineq_meta.push((
+                                r,
+                                Meta {
+                                    kind: ConstraintKind::Reserve,
+                                    t,
+                                    phase: Some(k),
+                                },
+                            ));
+                        }
+                    }
+                    RatingModel::Cone => {
+                        let first = if slack {
+                            soc.push(&[(s_rat0 + 3 * t + k, -1.0)], s_res)
+                        } else {
+                            soc.push(&[], s_res)
+                        };
+                        // s = b - a.x: s1 = P', s2 = Q'.
+                        let mut row = vec![(p(t, k), -1.0)];
+                        row.extend(dp.iter().map(|&(j, a)| (j, -a)));
+                        soc.push(&row, dp0);
+                        let mut row = vec![(qv(t, k), -1.0)];
+                        row.extend(dq.iter().map(|&(j, a)| (j, -a)));
+                        soc.push(&row, dq0);
+                        soc_dims.push(3);
+                        soc_meta.push((
+                            first,
+                            Meta {
+                                kind: ConstraintKind::Reserve,
+                                t,
+                                phase: Some(k),
+                            },
+                        ));
+                    }
+                }
+            }
+        }
         // Sequence cone.
         if let Some(s) = pr.sequence_at(t) {
             let first = if slack {
@@ -476,6 +549,28 @@ pub(super) fn build(
                 match vset0 {
                     Some(v0) => entries.push((v0 + t, vr.d_vset)),
                     None => konst += vr.d_vset * vr.vset0_pu,
+                }
+                // The reserve's operating point (load up by r_L, PV down by r_G) keeps the
+                // lower soft margin too: V' = V - r_L sum_g (1 - x_g) dV/dx_g
+                // + r_G (PV - c) dV/dc.
+                if let Some(rs) = pr.reserve.filter(|r| t < r.intervals && vr.margin_pu > 0.0) {
+                    let mut k1 = konst + rs.pv_drop * vr.d_curtail * pr.pv_avail_kw[t];
+                    let mut row: Vec<(usize, f64)> = Vec::with_capacity(entries.len() + 1);
+                    for (gi, d) in vr.d_shed.iter().enumerate() {
+                        match shed[gi][t] {
+                            Shed::Var(j) => {
+                                k1 -= rs.load_rise * d;
+                                row.push((j, -d * (1.0 + rs.load_rise)));
+                            }
+                            Shed::Fixed(v) => k1 -= rs.load_rise * (1.0 - v) * d,
+                        }
+                    }
+                    row.push((c0 + t, -vr.d_curtail * pb * (1.0 - rs.pv_drop)));
+                    if let Some(v0) = vset0 {
+                        row.push((v0 + t, -vr.d_vset));
+                    }
+                    row.push((s_margin0 + t, -1.0));
+                    ineq.push(&row, k1 - vr.lo_pu - vr.margin_pu);
                 }
                 for upper in [true, false] {
                     let sign = if upper { 1.0 } else { -1.0 };

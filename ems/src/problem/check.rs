@@ -166,6 +166,27 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
                 s - pb,
                 pb,
             );
+            if let Some(rs) = pr.reserve.filter(|r| t < r.intervals) {
+                let (mut served, mut served_q) = (0.0, 0.0);
+                for (g, grp) in pr.groups.iter().enumerate() {
+                    let f = plan.shed_fraction[g][t];
+                    served += (1.0 - f) * grp.p_kw[t][k];
+                    served_q += (1.0 - f) * grp.q_kvar[t][k];
+                }
+                let p1 = plan.p_kw[t][k]
+                    + rs.load_rise * served
+                    + rs.pv_drop * (pr.pv_avail_kw[t] - c) / 3.0;
+                let q1 = plan.q_kvar[t][k] + rs.load_rise * served_q;
+                note(
+                    &mut rep,
+                    ConstraintKind::Reserve,
+                    t,
+                    Some(k),
+                    None,
+                    p1.hypot(q1) - rs.s_phase_kva,
+                    pb,
+                );
+            }
         }
         let (ch, dis) = (plan.charge_kw[t], plan.discharge_kw[t]);
         note(

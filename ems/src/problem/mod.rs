@@ -425,6 +425,32 @@ pub struct DispatchProblem {
     /// The BESS voltage set point as a decision; `None`: fixed at the rows' `vset0_pu`.
     #[serde(default)]
     pub vset: Option<VsetRange>,
+    /// Per-phase headroom for what can change before the next dispatch; `None`: none.
+    #[serde(default)]
+    pub reserve: Option<Reserve>,
+}
+
+/// Per-phase headroom a plan keeps for the load rising and the PV falling inside an
+/// interval (see [`crate::variation`]): at the reserve's operating point
+///
+/// ```text
+/// P'[t,k] = P[t,k] + r_L sum_g (1 - x[g,t]) D^P[g,t,k] + r_G (PV[t] - c[t]) / 3
+/// Q'[t,k] = Q[t,k] + r_L sum_g (1 - x[g,t]) D^Q[g,t,k]
+/// || (P'[t,k], Q'[t,k]) ||_2 <= S'/3          (in the rating's form: cone or n-gon)
+/// ```
+///
+/// for the first `intervals` intervals, where `S'` is the inverter's short-time rating:
+/// the continuous rating holds the plan, the short-time rating what changes inside it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Reserve {
+    /// Relative load rise `r_L`.
+    pub load_rise: f64,
+    /// Relative PV drop `r_G`.
+    pub pv_drop: f64,
+    /// Per-phase rating the reserve's operating point stays within, `S'/3`, kVA.
+    pub s_phase_kva: f64,
+    /// Intervals it applies to, from the first.
+    pub intervals: usize,
 }
 
 /// A soft lower target on the stored energy at the end of the window: each kWh short of
@@ -457,6 +483,8 @@ pub enum ConstraintKind {
     TerminalSoc,
     /// Per-phase apparent-power rating.
     Rating,
+    /// Per-phase headroom within the short-time rating ([`Reserve`]).
+    Reserve,
     /// PUF limit.
     Puf,
     /// Sequence-model cone.
@@ -487,6 +515,7 @@ impl ConstraintKind {
             ConstraintKind::SocMax => "soc_max",
             ConstraintKind::TerminalSoc => "terminal_soc",
             ConstraintKind::Rating => "rating",
+            ConstraintKind::Reserve => "reserve",
             ConstraintKind::Puf => "puf",
             ConstraintKind::Sequence => "sequence",
             ConstraintKind::Voltage => "voltage",
@@ -511,7 +540,7 @@ impl ConstraintKind {
             | ConstraintKind::SocMin
             | ConstraintKind::SocMax
             | ConstraintKind::TerminalSoc => "kWh",
-            ConstraintKind::Rating => "kVA",
+            ConstraintKind::Rating | ConstraintKind::Reserve => "kVA",
             ConstraintKind::Puf | ConstraintKind::Voltage => "pu",
             ConstraintKind::Sequence => "bound units",
             ConstraintKind::Shed | ConstraintKind::BlockLevel => "fraction",

@@ -738,7 +738,7 @@ pub fn objective_of(pr: &DispatchProblem, plan: &Plan) -> ObjectiveTerms {
             ConstraintKind::SocMin | ConstraintKind::SocMax | ConstraintKind::TerminalSoc => {
                 m * v.amount
             }
-            ConstraintKind::Rating => m * dt_h * v.amount,
+            ConstraintKind::Rating | ConstraintKind::Reserve => m * dt_h * v.amount,
             // PUF and sequence slack are in pu of their limit; one unit weighs like one
             // per-phase rating of power.
             ConstraintKind::Puf | ConstraintKind::Sequence => m * dt_h * v.amount * pb,

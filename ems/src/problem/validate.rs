@@ -27,6 +27,7 @@ impl DispatchProblem {
             rating: RatingModel::Cone,
             puf_max: None,
             puf_offset_kw: Vec::new(),
+            reserve: None,
             sequence: Vec::new(),
             weights: Weights::default(),
             initial_p_kw: None,
@@ -297,6 +298,22 @@ impl DispatchProblem {
         if let Some(puf) = self.puf_max {
             if !(puf.is_finite() && puf > 0.0) {
                 return Err(invalid("puf_max", format!("{puf} must be positive")));
+            }
+        }
+        if let Some(r) = &self.reserve {
+            for (name, v) in [
+                ("reserve.load_rise", r.load_rise),
+                ("reserve.pv_drop", r.pv_drop),
+            ] {
+                if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                    return Err(invalid(name, format!("{v} outside 0..=10")));
+                }
+            }
+            if !(r.s_phase_kva.is_finite() && r.s_phase_kva > 0.0) {
+                return Err(invalid(
+                    "reserve.s_phase_kva",
+                    format!("{} must be positive", r.s_phase_kva),
+                ));
             }
         }
         if !(self.sequence.len() <= 1 || self.sequence.len() == t) {
