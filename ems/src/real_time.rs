@@ -400,7 +400,10 @@ impl RealTime {
             da,
             model,
             model0,
-            resolver: Resolver::new(SolveOptions::default()),
+            resolver: Resolver::new(SolveOptions {
+                round_first: Some(1),
+                ..SolveOptions::default()
+            }),
             state,
             times,
             pending: None,

@@ -792,6 +792,10 @@ pub struct SolveOptions {
     pub time_limit_s: f64,
     /// Round block groups (otherwise the relaxed plan is returned).
     pub round_blocks: bool,
+    /// Round only the first this many intervals' block groups, in one re-solve with them
+    /// fixed (a receding horizon dispatches its first interval only; the later ones are
+    /// planned again); `None`: every interval, by priority level (module doc).
+    pub round_first: Option<usize>,
     /// Re-solve with penalised slack when the problem is infeasible or fails.
     pub slack_on_failure: bool,
     /// clarabel feasibility and gap tolerance.
@@ -810,6 +814,7 @@ impl Default for SolveOptions {
             max_iter: 200,
             time_limit_s: f64::INFINITY,
             round_blocks: true,
+            round_first: None,
             slack_on_failure: true,
             tol: 1e-8,
             iterative_refinement: false,

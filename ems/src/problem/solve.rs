@@ -623,16 +623,64 @@ impl Resolver {
         };
         if self.opts.round_blocks {
             let shed = shed_values(pr, &stage);
+            let upto = self.opts.round_first.unwrap_or(usize::MAX);
+            let is_block =
+                |grp: &GroupSeries| !grp.critical && matches!(grp.shed, ShedMode::Blocks { .. });
             let off_level = pr.groups.iter().enumerate().any(|(g, grp)| {
-                !grp.critical
-                    && matches!(grp.shed, ShedMode::Blocks { .. })
+                is_block(grp)
                     && shed[g]
                         .iter()
+                        .take(upto)
                         .any(|&x| (nearest_level(&grp.shed.levels(), x) - x).abs() >= 1e-7)
             });
             if off_level {
                 self.full += 1;
-                return pr.solve_with(&self.opts);
+                if self.opts.round_first.is_none() {
+                    return pr.solve_with(&self.opts);
+                }
+                // The first intervals' block groups at their nearest levels, else one
+                // level up where that leaves the plan infeasible.
+                let relaxed_obj = objective_of(pr, &pr.plan_from(&stage, &stats, wall, None));
+                let opts = SolveOptions {
+                    round_blocks: false,
+                    ..self.opts
+                };
+                let fix = |round: &dyn Fn(&[f64], f64) -> f64| {
+                    let mut p2 = pr.clone();
+                    p2.shed_fixed = pr.initial_fixed();
+                    for (g, grp) in pr.groups.iter().enumerate() {
+                        if is_block(grp) {
+                            let levels = grp.shed.levels();
+                            for (t, &x) in shed[g].iter().enumerate().take(upto) {
+                                p2.shed_fixed[g][t] = Some(round(&levels, x));
+                            }
+                        }
+                    }
+                    p2
+                };
+                let mut plan = fix(&nearest_level).solve_with(&opts)?;
+                let mut rounded_up = Vec::new();
+                if plan.status != PlanStatus::Optimal {
+                    let up = fix(&ceil_level).solve_with(&opts)?;
+                    if up.status == PlanStatus::Optimal || plan.status != PlanStatus::Optimal {
+                        plan = up;
+                        rounded_up = pr
+                            .groups
+                            .iter()
+                            .filter(|g| is_block(g))
+                            .map(|g| g.name.clone())
+                            .collect();
+                    }
+                }
+                let rounded_obj = plan.objective.total();
+                plan.rounding = Some(Rounding {
+                    relaxed_objective: relaxed_obj.total(),
+                    rounded_objective: rounded_obj,
+                    relative_gap: (rounded_obj - relaxed_obj.total())
+                        / relaxed_obj.total().abs().max(1e-9),
+                    rounded_up,
+                });
+                return Ok(plan);
             }
         }
         Ok(pr.plan_from(&stage, &stats, wall, None))
