@@ -38,6 +38,7 @@ use crate::problem::{
 };
 use crate::profile::{self, ProfileKind, Resampled, Window};
 use crate::scenario::{LimitModel, Scenario};
+use crate::variation::Variation;
 use crate::voltage::VoltageLimits;
 use num_complex::Complex64;
 use plant::bess::{self, BessHandles};
@@ -131,6 +132,11 @@ pub struct DayAhead {
     pub voltage_fit: VoltageFit,
     /// Every limit the plant checks on the plan, and whether it confirms it.
     pub confirmation: Confirmation,
+    /// The forecast profiles' within-interval variation the plan's margins cover.
+    pub variation: Variation,
+    /// The VUF the plan holds each interval to, %: the limit times the unbalance factor
+    /// `1 / (1 + r_L)` and the interval's tightening from the plant's check.
+    pub vuf_plan_pct: Vec<f64>,
 }
 
 /// The groups of a scenario on its feeder: the scenario's own, the IEEE 123 default when
@@ -490,12 +496,34 @@ pub fn plan(
         .iter()
         .map(|g| g.p_kw)
         .collect();
+    // The margin for what varies inside an interval, from the profiles' own steps.
+    let step_s = s.ems.plant_step_s.min(dt);
+    let (load_s, _) = read(load_csv, ProfileKind::LoadPerUnit, s, step_s)?;
+    let (pv_s, _) = read(pv_csv, ProfileKind::PvPerUnit, s, step_s)?;
+    let nominal_kw: f64 = nominal.iter().flatten().sum();
+    let pv_kva = s.pv.as_ref().map_or(0.0, |p| p.kva);
+    let variation = Variation::of_steps(
+        &load_s
+            .single()
+            .iter()
+            .map(|m| m * nominal_kw)
+            .collect::<Vec<_>>(),
+        &pv_s
+            .pv_available_kw(pv_kva)
+            .unwrap_or_else(|| vec![0.0; pv_s.len()]),
+        (dt / step_s).round() as usize,
+        step_s,
+        s.ems.reserve_quantile,
+        (s.bess.charge_efficiency, s.bess.discharge_efficiency),
+    );
+    let factor = variation.unbalance_factor();
     let vuf_limit = s.ems.vuf_limit_pct / 100.0;
+    let vuf_plan_pct = s.ems.vuf_limit_pct * factor;
     let puf = match limit {
         LimitModel::Puf => Some(puf_limit(s, &feeder)?),
         LimitModel::Sequence => None,
     };
-    pr.puf_max = puf;
+    pr.puf_max = puf.map(|p| p * factor);
     let mut plant = PlanningPlant::new(s, &feeder, &groups)?;
     let n = pr.intervals();
     let times: Vec<chrono::NaiveDateTime> = (0..n).map(|t| load.interval_start(t)).collect();
@@ -508,6 +536,8 @@ pub fn plan(
         .coupling_passes
         .max(vplan.as_ref().map_or(0, |_| s.ems.voltage_passes));
     let mut passes = 0;
+    // Per interval, the factor on its unbalance limit that the plant's VUF check asked.
+    let mut vuf_scale = vec![1.0; n];
     let mut taps: Vec<Vec<f64>> = Vec::with_capacity(n);
     let control0 = plant.pf.network().options.control_mode;
     let mut plan;
@@ -586,7 +616,11 @@ pub fn plan(
                     interval: t,
                     message: e.to_string(),
                 })?;
-                cones.push(sequence_cone(&m, plant.s_phase_kva, vuf_limit));
+                cones.push(sequence_cone(
+                    &m,
+                    plant.s_phase_kva,
+                    vuf_limit * factor * vuf_scale[t],
+                ));
             }
             let b = st.p_basis_kw(s.ems.puf_basis);
             offsets.push([0, 1, 2].map(|k| st.p_kw[k] - b[k]));
@@ -596,9 +630,23 @@ pub fn plan(
         }
         // Converged when the plan's P and Q both agree with the plant's (and its node
         // voltages, when they are in the plan).
-        let converged = err_kw.max(err_kvar) <= 0.005 * plant.s_phase_kva && v_fit.confirmed();
+        // Every interval's plant VUF within the plan's limit (the limit less the margin);
+        // an interval above it has its unbalance limit tightened in proportion.
+        let mut vuf_ok = true;
+        for (t, st) in checks.iter().enumerate() {
+            if st.vuf_pct > vuf_plan_pct * vuf_scale[t] * (1.0 + 1e-3) {
+                vuf_ok = false;
+                vuf_scale[t] =
+                    (vuf_scale[t] * 0.998 * vuf_plan_pct * vuf_scale[t] / st.vuf_pct).max(0.5);
+            }
+        }
+        let converged =
+            err_kw.max(err_kvar) <= 0.005 * plant.s_phase_kva && v_fit.confirmed() && vuf_ok;
         if converged || passes >= max_passes {
             break;
+        }
+        if limit == LimitModel::Puf {
+            pr.puf_scale = vuf_scale.clone();
         }
         pr.loss_kw = loss;
         pr.q_feeder_kvar = qf;
@@ -630,6 +678,8 @@ pub fn plan(
         coupling_error_kw: err_kw,
         voltage_fit: v_fit,
         wall_s: t0.elapsed().as_secs_f64(),
+        variation,
+        vuf_plan_pct: vuf_scale.iter().map(|f| vuf_plan_pct * f).collect(),
     })
 }
 

@@ -541,7 +541,19 @@ impl RealTime {
             });
         }
         // PUF limit: the same absolute power unbalance on the scaled rating.
-        pr.puf_max = da.puf_max.map(|p| p * st.unbalance_scale / st.rating_scale);
+        // (The day-ahead limits carry the forecast's unbalance factor; the state's scale
+        // replaces it with the actual profiles' and what the plant measured.)
+        let f_da = self.da.variation.unbalance_factor();
+        pr.puf_max = self
+            .da
+            .puf_limit
+            .filter(|_| da.puf_max.is_some())
+            .map(|p| p * st.unbalance_scale / st.rating_scale);
+        pr.puf_scale = da
+            .puf_scale
+            .get(t..end)
+            .map(<[_]>::to_vec)
+            .unwrap_or_default();
         // The PUF basis's offsets from the meter, as the day-ahead plan found them.
         pr.puf_offset_kw = da
             .puf_offset_kw
@@ -552,7 +564,7 @@ impl RealTime {
             pr.sequence = (t..end)
                 .map(|i| {
                     let mut c = da.sequence_at(i).expect("cones").clone();
-                    c.bound *= st.unbalance_scale;
+                    c.bound *= st.unbalance_scale / f_da;
                     shift_by_bias(&mut c, &st.p_bias_kw, &st.q_bias_kvar);
                     c
                 })

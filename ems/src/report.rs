@@ -93,9 +93,27 @@ struct PlanJson<'a> {
     /// Every limit the plant checks, with its worst value, where, when and its margin;
     /// `confirmed` false (and `status` `unconfirmed`) when a counted one is broken.
     confirmation: &'a crate::day_ahead::Confirmation,
+    /// Each interval's plant VUF against the limit and the plan's own (with margin).
+    vuf: VufJson,
     max_vuf_pct: f64,
     max_puf: f64,
     wall_s: f64,
+}
+
+#[derive(serde::Serialize)]
+struct VufJson {
+    /// The limit, %.
+    limit_pct: f64,
+    /// The forecast's load rise inside an interval the margin covers (relative), and
+    /// the quantile it is taken at.
+    load_rise: f64,
+    quantile: f64,
+    /// Per interval: the plant's VUF at the plan, %.
+    plant_vuf_pct: Vec<f64>,
+    /// Per interval: the VUF the plan held itself to, %.
+    plan_limit_pct: Vec<f64>,
+    /// Intervals whose plant VUF is above the limit.
+    above_limit: Vec<usize>,
 }
 
 #[derive(serde::Serialize)]
@@ -185,6 +203,16 @@ pub fn plan_json(d: &DayAhead, scenario: &str) -> String {
             confirmed: d.voltage_fit.confirmed(),
             v_setpoint_pu: d.plan.vset_pu.clone(),
         }),
+        vuf: VufJson {
+            limit_pct: d.vuf_limit_pct,
+            load_rise: d.variation.load_rise,
+            quantile: d.variation.quantile,
+            plant_vuf_pct: d.plant.iter().map(|p| p.vuf_pct).collect(),
+            plan_limit_pct: d.vuf_plan_pct.clone(),
+            above_limit: (0..d.plant.len())
+                .filter(|&t| d.plant[t].vuf_pct > d.vuf_limit_pct)
+                .collect(),
+        },
         max_vuf_pct: d.plant.iter().map(|p| p.vuf_pct).fold(0.0, f64::max),
         max_puf: d.plan.puf.iter().copied().fold(0.0, f64::max),
         wall_s: d.wall_s,

@@ -471,10 +471,10 @@ pub struct EmsSection {
     pub v_min_pu: f64,
     /// Closed loop: highest admissible node voltage, pu (ANSI C84.1 range A: 1.05).
     pub v_max_pu: f64,
-    /// Day-ahead plan: hold node voltages within `v_min_pu..v_max_pu` (linearised
-    /// constraints on every load node and the PCC, the BESS set point a decision,
-    /// re-linearised until the plant agrees); off by default while the real-time
-    /// scheduler does not carry them yet.
+    /// Plans hold node voltages within `v_min_pu..v_max_pu` (linearised constraints on
+    /// every load node near a limit and the PCC, the BESS set point a decision,
+    /// re-linearised until the plant agrees; day-ahead and real-time). On by default;
+    /// off plans on the PUF/VUF limit, the rating and the SOC alone.
     pub voltage_in_plan: bool,
     /// Plan: a node enters the constraints when within this much of a limit, pu.
     pub voltage_screen_pu: f64,
@@ -524,7 +524,7 @@ impl Default for EmsSection {
             bias_gain: 0.5,
             v_min_pu: 0.95,
             v_max_pu: 1.05,
-            voltage_in_plan: false,
+            voltage_in_plan: true,
             voltage_screen_pu: 0.01,
             voltage_passes: 6,
             reserve_quantile: 0.95,

@@ -70,6 +70,11 @@ pub(super) struct Scale {
     pub(super) p_base: f64,
 }
 
+/// The soft voltage margin's shortfall variable counts in this unit, pu (1 mpu: its
+/// price per unit is then of the order of the other costs, which the interior-point
+/// iterations need without equilibration).
+const MARGIN_UNIT_PU: f64 = 1e-3;
+
 /// `caps`: in the second phase of a best-effort solve, the slack found in the first
 /// phase; each slack is then bounded by its cap and costs nothing, so that the original
 /// objective is optimised at its own scale (lexicographic: least slack, then the rest).
@@ -226,7 +231,7 @@ pub(super) fn build(
     }
     if margin_any {
         for t in 0..t_n {
-            q[s_margin0 + t] += VOLTAGE_MARGIN_PER_PU_H * dt_h;
+            q[s_margin0 + t] += VOLTAGE_MARGIN_PER_PU_H * MARGIN_UNIT_PU * dt_h;
         }
     }
     if let (Some(v0), Some(vr)) = (vset0, pr.vset) {
@@ -348,7 +353,7 @@ pub(super) fn build(
         ));
 
         // PUF.
-        if let Some(puf) = pr.puf_max {
+        if let Some(puf) = pr.puf_limit_at(t) {
             let lim = puf * rating;
             let o = [0, 1, 2].map(|k| pr.puf_offset(t, k) / pb);
             let o_avg = (o[0] + o[1] + o[2]) / 3.0;
@@ -569,7 +574,7 @@ pub(super) fn build(
                     if let Some(v0) = vset0 {
                         row.push((v0 + t, -vr.d_vset));
                     }
-                    row.push((s_margin0 + t, -1.0));
+                    row.push((s_margin0 + t, -MARGIN_UNIT_PU));
                     ineq.push(&row, k1 - vr.lo_pu - vr.margin_pu);
                 }
                 for upper in [true, false] {
@@ -577,7 +582,7 @@ pub(super) fn build(
                     if vr.margin_pu > 0.0 {
                         let mut row: Vec<(usize, f64)> =
                             entries.iter().map(|&(j, a)| (j, sign * a)).collect();
-                        row.push((s_margin0 + t, -1.0));
+                        row.push((s_margin0 + t, -MARGIN_UNIT_PU));
                         let rhs = if upper {
                             vr.hi_pu - vr.margin_pu - konst
                         } else {

@@ -71,6 +71,11 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
         return rep;
     }
     let rounded = plan.rounding.is_some();
+    let rounded_upto = plan
+        .rounding
+        .as_ref()
+        .and_then(|r| r.intervals)
+        .unwrap_or(usize::MAX);
     let e_min = b.e_kwh * b.soc_min_pct / 100.0;
     let e_max = b.e_kwh * b.soc_max_pct / 100.0;
     let e0 = b.e_kwh * b.soc_initial_pct / 100.0;
@@ -110,7 +115,7 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
                 (-f).max(f - hi),
                 1.0,
             );
-            if rounded && !grp.critical {
+            if rounded && !grp.critical && t < rounded_upto {
                 if let ShedMode::Blocks { .. } = grp.shed {
                     let d = grp
                         .shed
@@ -246,7 +251,7 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
             e - e_max,
             b.e_kwh,
         );
-        if let Some(lim) = pr.puf_max {
+        if let Some(lim) = pr.puf_limit_at(t) {
             let puf = puf_of(&pr.puf_powers(t, &plan.p_kw[t]), pb);
             note(&mut rep, ConstraintKind::Puf, t, None, None, puf - lim, 1.0);
         }

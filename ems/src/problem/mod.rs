@@ -395,6 +395,10 @@ pub struct DispatchProblem {
     /// PUF limit (paper definition, on the BESS per-phase P less `puf_offset_kw`), or
     /// none.
     pub puf_max: Option<f64>,
+    /// Per interval, a factor (0..=1) on the PUF limit (the plant's VUF check tightens an
+    /// interval whose VUF came out above its limit); empty = 1.
+    #[serde(default)]
+    pub puf_scale: Vec<f64>,
     /// Per interval and phase, what the PUF's basis leaves out of the BESS phase powers
     /// `p_kw`, kW: the PUF is taken of `p_kw - puf_offset_kw` (the meter basis: empty;
     /// the load basis: the grounding transformer's phase powers; the inverter basis:
@@ -690,6 +694,9 @@ pub struct Rounding {
     pub relative_gap: f64,
     /// Groups rounded up (ceil) because nearest rounding was infeasible.
     pub rounded_up: Vec<String>,
+    /// The intervals rounded, from the first (`SolveOptions::round_first`); `None`: all.
+    #[serde(default)]
+    pub intervals: Option<usize>,
 }
 
 /// A dispatch plan.

@@ -309,6 +309,7 @@ impl DispatchProblem {
             levels_desc.sort_by(|a, b| b.total_cmp(a));
             levels_desc.dedup();
             let mut rounded_up = Vec::new();
+            let upto = t_n.min(opts.round_first.unwrap_or(t_n));
             for prio in levels_desc {
                 let members: Vec<usize> = block_groups
                     .iter()
@@ -319,7 +320,7 @@ impl DispatchProblem {
                 let mut on_levels = true;
                 for &g in &members {
                     let levels = self.groups[g].shed.levels();
-                    for t in 0..t_n {
+                    for t in 0..upto {
                         let v = nearest_level(&levels, current[g][t]);
                         on_levels &= (v - current[g][t]).abs() < 1e-7;
                         fixed[g][t] = Some(v);
@@ -338,7 +339,7 @@ impl DispatchProblem {
                     None => {
                         for &g in &members {
                             let levels = self.groups[g].shed.levels();
-                            for t in 0..t_n {
+                            for t in 0..upto {
                                 fixed[g][t] = Some(ceil_level(&levels, current[g][t]));
                             }
                             rounded_up.push(self.groups[g].name.clone());
@@ -357,6 +358,7 @@ impl DispatchProblem {
                 rounded_objective: rounded_obj,
                 relative_gap: (rounded_obj - relaxed_obj) / relaxed_obj.abs().max(1e-9),
                 rounded_up,
+                intervals: opts.round_first,
             });
         }
         Ok(self.plan_from(&stage, &stats, wall, rounding))
@@ -581,7 +583,10 @@ impl Resolver {
                 tol_feas: self.opts.tol,
                 tol_gap_abs: self.opts.tol,
                 tol_gap_rel: self.opts.tol,
-                iterative_refinement_enable: self.opts.iterative_refinement,
+                // Refinement on: the voltage rows make the KKT systems of these small
+                // horizons ill-conditioned (without it a third of them end short of
+                // `Solved` and go to the full solve, which is dearer than refining).
+                iterative_refinement_enable: true,
                 presolve_enable: false,
                 input_sparse_dropzeros: false,
                 equilibrate_enable: false,
@@ -604,6 +609,12 @@ impl Resolver {
         solver.solve();
         let sol = &solver.solution;
         if sol.status != SolverStatus::Solved {
+            if std::env::var_os("GFEMS_DEBUG_SOLVER").is_some() {
+                eprintln!(
+                    "resolver: {:?} after {} iterations",
+                    sol.status, sol.iterations
+                );
+            }
             self.full += 1;
             return pr.solve_with(&self.opts);
         }
@@ -679,6 +690,7 @@ impl Resolver {
                     relative_gap: (rounded_obj - relaxed_obj.total())
                         / relaxed_obj.total().abs().max(1e-9),
                     rounded_up,
+                    intervals: Some(upto),
                 });
                 return Ok(plan);
             }

@@ -27,6 +27,7 @@ impl DispatchProblem {
             rating: RatingModel::Cone,
             puf_max: None,
             puf_offset_kw: Vec::new(),
+            puf_scale: Vec::new(),
             reserve: None,
             sequence: Vec::new(),
             weights: Weights::default(),
@@ -69,7 +70,13 @@ impl DispatchProblem {
         self.loss_kw.get(t).map_or(0.0, |l| l[k])
     }
 
-    /// The PUF basis's offset of interval t, phase k, kW.
+    /// The PUF limit of interval t (`puf_max` times its `puf_scale`), if any.
+    pub fn puf_limit_at(&self, t: usize) -> Option<f64> {
+        self.puf_max
+            .map(|p| p * self.puf_scale.get(t).copied().unwrap_or(1.0))
+    }
+
+    /// What the PUF basis leaves out of phase k's power at interval t, kW.
     pub fn puf_offset(&self, t: usize, k: usize) -> f64 {
         self.puf_offset_kw.get(t).map_or(0.0, |l| l[k])
     }
@@ -299,6 +306,13 @@ impl DispatchProblem {
             if !(puf.is_finite() && puf > 0.0) {
                 return Err(invalid("puf_max", format!("{puf} must be positive")));
             }
+        }
+        if self
+            .puf_scale
+            .iter()
+            .any(|f| !(f.is_finite() && *f > 0.0 && *f <= 1.0))
+        {
+            return Err(invalid("puf_scale", "every factor must be within (0, 1]"));
         }
         if let Some(r) = &self.reserve {
             for (name, v) in [
