@@ -1,33 +1,60 @@
 //! `gfems plan` states the plant's own worst VUF, voltage, loading and SOC and refuses to
-//! call a plan the plant breaks optimal: the sequence-cone plan of the Y-Yg feeder
-//! (without a grounding transformer) exceeds 3 % VUF in the plant's power flow, so its
-//! status is `unconfirmed` and the exit code 3, with the limit, value, time and interval
-//! named.
+//! call a plan the plant breaks optimal:
+//! - the sequence-cone plan of the Y-Yg feeder (without a grounding transformer) solved
+//!   once, without the plant's feedback (`coupling_passes = voltage_passes = 1`), exceeds
+//!   3 % VUF in the plant's power flow: status `unconfirmed`, exit code 3, with the
+//!   limit, value, time and interval named;
+//! - iterated as by default, the sequence and PUF plans of the default scenario (the
+//!   same feeder with its grounding transformer) are confirmed, every interval's plant
+//!   VUF within the plan's own limit (the limit less the profiles' margin).
 
+use std::path::Path;
 use std::process::Command;
+
+/// `gfems plan` of `scenario` with `limit` into `out`, on the shipped summer day.
+fn plan(scenario: &Path, limit: &str, out: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_gfems"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["plan", "--limit", limit, "--scenario"])
+        .arg(scenario)
+        .args([
+            "--load",
+            "profiles/load_ckt24_summer_peak_day.csv",
+            "--pv",
+            "profiles/pv_tmy3_greensboro_clear_summer.csv",
+            "--out",
+        ])
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+fn plan_json(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("plan.json")).unwrap()).unwrap()
+}
 
 #[test]
 fn a_plan_the_plant_breaks_is_unconfirmed() {
     let dir = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_gfems"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "plan",
-            "--scenario",
-            "scenarios/ieee123-yyg.toml",
-            "--limit",
-            "sequence",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The Y-Yg scenario with its paths made absolute and one pass only.
+    let text = std::fs::read_to_string(repo.join("scenarios/ieee123-yyg.toml"))
+        .unwrap()
+        .replace(
+            "master = \"ieee123/",
+            &format!("master = \"{}/", repo.join("scenarios/ieee123").display()),
+        );
+    let scenario = dir.path().join("one-pass.toml");
+    std::fs::write(
+        &scenario,
+        format!("{text}\n[ems]\ncoupling_passes = 1\nvoltage_passes = 1\n"),
+    )
+    .unwrap();
+    let o = plan(&scenario, "sequence", dir.path());
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("unconfirmed") && err.contains("vuf"), "{err}");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("plan.json")).unwrap())
-            .unwrap();
+    let v = plan_json(dir.path());
     assert_eq!(v["status"], "unconfirmed");
     let c = &v["confirmation"];
     assert_eq!(c["confirmed"], false);
@@ -51,24 +78,40 @@ fn a_plan_the_plant_breaks_is_unconfirmed() {
     assert!(worst > 3.0, "{vuf}");
     assert!((vuf["margin"].as_f64().unwrap() - (3.0 - worst)).abs() < 1e-12);
     assert!(vuf["time"].as_str().unwrap().starts_with("2019-"));
-    // The PUF plan of the same feeder keeps the plant within 3 %: confirmed, exit 0.
-    let o = Command::new(env!("CARGO_BIN_EXE_gfems"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "plan",
-            "--scenario",
-            "scenarios/ieee123-yyg.toml",
-            "--limit",
-            "puf",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("plan.json")).unwrap())
-            .unwrap();
-    assert_eq!(v["confirmation"]["confirmed"], true);
-    assert_eq!(v["status"], "optimal");
+}
+
+#[test]
+fn the_iterated_plans_are_confirmed() {
+    let dir = tempfile::tempdir().unwrap();
+    for limit in ["sequence", "puf"] {
+        let o = plan(Path::new("scenarios/default.toml"), limit, dir.path());
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v = plan_json(dir.path());
+        assert_eq!(v["confirmation"]["confirmed"], true, "{limit}");
+        assert_eq!(v["status"], "optimal", "{limit}");
+        let vuf = &v["vuf"];
+        assert_eq!(vuf["limit_pct"], 3.0);
+        assert!(vuf["above_limit"].as_array().unwrap().is_empty(), "{vuf}");
+        let plant: Vec<f64> = vuf["plant_vuf_pct"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let own: Vec<f64> = vuf["plan_limit_pct"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(plant.len(), v["intervals"].as_u64().unwrap() as usize);
+        // The plan's own limit is below 3 % by the forecast's load rise inside an
+        // interval; the plant holds it (to the 0.1 % of itself the iteration stops at).
+        let rise = vuf["load_rise"].as_f64().unwrap();
+        assert!(rise > 0.0 && rise < 0.1, "{rise}");
+        for (t, (p, l)) in plant.iter().zip(&own).enumerate() {
+            assert!(*l <= 3.0 / (1.0 + rise) + 1e-12, "{limit} interval {t}: {l}");
+            assert!(*p <= l * 1.001, "{limit} interval {t}: plant {p} > plan's {l}");
+        }
+    }
 }
