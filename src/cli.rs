@@ -35,9 +35,12 @@ pub enum RawCommand {
         /// Scenario file (TOML).
         #[arg(long)]
         scenario: PathBuf,
-        /// Output directory (created if missing).
-        #[arg(long, default_value = "out")]
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "out/curves")]
         out: PathBuf,
+        /// Write into an output folder that holds another command's outputs.
+        #[arg(long)]
+        force: bool,
         /// Sweep the three configurations (Y-Yg, Y-Yg+GT, Delta-Yg) on the same feeder.
         #[arg(long)]
         all_configs: bool,
@@ -52,9 +55,12 @@ pub enum RawCommand {
         /// Scenario file (TOML).
         #[arg(long)]
         scenario: PathBuf,
-        /// Output directory (created if missing).
-        #[arg(long, default_value = "out")]
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "out/table")]
         out: PathBuf,
+        /// Write into an output folder that holds another command's outputs.
+        #[arg(long)]
+        force: bool,
         /// Tabulate the three configurations (Y-Yg, Y-Yg+GT, Delta-Yg).
         #[arg(long)]
         all_configs: bool,
@@ -94,9 +100,12 @@ pub enum RawCommand {
         /// Unbalance limit model (default: the scenario's).
         #[arg(long, value_parser = ["puf", "sequence"])]
         limit: Option<String>,
-        /// Output directory (created if missing).
-        #[arg(long, default_value = "out")]
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "out/plan")]
         out: PathBuf,
+        /// Write into an output folder that holds another command's outputs.
+        #[arg(long)]
+        force: bool,
     },
     /// The day end to end: day-ahead plan, closed-loop day with the real-time scheduler
     /// and the plant, report (intervals.csv, summary.json, fig6.svg, report.html).
@@ -154,6 +163,14 @@ pub enum RawBench {
     },
 }
 
+/// The limit model's name as on the command line and in the outputs (`puf`, `sequence`).
+pub fn limit_name(l: ems::scenario::LimitModel) -> &'static str {
+    match l {
+        ems::scenario::LimitModel::Puf => "puf",
+        ems::scenario::LimitModel::Sequence => "sequence",
+    }
+}
+
 /// Parses the process arguments (exits with code 2 on a usage error).
 pub fn parse() -> RawArgs {
     RawArgs::parse()
@@ -191,8 +208,8 @@ pub struct PlanConfig {
     pub pv: PathBuf,
     /// Limit model.
     pub limit: ems::scenario::LimitModel,
-    /// Output directory (exists or was created).
-    pub out: PathBuf,
+    /// Output folder (exists or was created; locked).
+    pub out: crate::output::OutDir,
 }
 
 /// Which outputs a limits run writes.
@@ -209,8 +226,8 @@ pub enum LimitsOutput {
 pub struct LimitsConfig {
     /// The scenario, read and checked.
     pub scenario: ems::scenario::Scenario,
-    /// Output directory (exists or was created).
-    pub out: PathBuf,
+    /// Output folder (exists or was created; locked).
+    pub out: crate::output::OutDir,
     /// All three configurations.
     pub all_configs: bool,
     /// What to write.
@@ -233,11 +250,6 @@ pub struct CalibrateConfig {
 fn read_scenario(path: &std::path::Path) -> Result<ems::scenario::Scenario> {
     check_input(path)?;
     Ok(ems::scenario::Scenario::from_file(path)?)
-}
-
-fn make_out_dir(out: &std::path::Path) -> Result<()> {
-    std::fs::create_dir_all(out)
-        .map_err(|e| anyhow::anyhow!("cannot create output directory {}: {e}", out.display()))
 }
 
 /// Checked `powerflow` arguments.
@@ -268,7 +280,10 @@ pub struct BenchPowerflowConfig {
 
 fn check_input(path: &std::path::Path) -> Result<()> {
     if !path.is_file() {
-        bail!("input file {} does not exist", path.display());
+        bail!(
+            "input file {} does not exist",
+            crate::output::display_path(path)
+        );
     }
     Ok(())
 }
@@ -281,8 +296,14 @@ fn check_output(path: &std::path::Path) -> Result<()> {
     if !dir.is_dir() {
         bail!(
             "output directory {} of {} does not exist",
-            dir.display(),
-            path.display()
+            crate::output::display_path(dir),
+            crate::output::display_path(path)
+        );
+    }
+    if path.is_dir() {
+        bail!(
+            "{} is a folder: give the path of the file to write",
+            crate::output::display_path(path)
         );
     }
     Ok(())
@@ -298,7 +319,10 @@ fn check_tolerance(t: f64) -> Result<()> {
 impl Config {
     /// Checks raw arguments.
     pub fn from_raw(raw: RawArgs) -> Result<Self> {
-        let is_curves = matches!(raw.command, RawCommand::Curves { .. });
+        let (is_curves, command) = match raw.command {
+            RawCommand::Curves { .. } => (true, "curves"),
+            _ => (false, "table"),
+        };
         Ok(match raw.command {
             RawCommand::Powerflow {
                 master,
@@ -321,12 +345,14 @@ impl Config {
             RawCommand::Curves {
                 scenario,
                 out,
+                force,
                 all_configs,
                 basis,
             }
             | RawCommand::Table {
                 scenario,
                 out,
+                force,
                 all_configs,
                 basis,
             } => {
@@ -339,7 +365,7 @@ impl Config {
                     LimitsOutput::Table
                 };
                 let scenario = read_scenario(&scenario)?;
-                make_out_dir(&out)?;
+                let out = crate::output::OutDir::open(&out, command, force)?;
                 Config::Limits(LimitsConfig {
                     scenario,
                     out,
@@ -354,6 +380,7 @@ impl Config {
                 pv,
                 limit,
                 out,
+                force,
             } => {
                 let scenario = read_scenario(&scenario)?;
                 let (dl, dp) = ems::day_ahead::default_profiles(&scenario);
@@ -366,7 +393,7 @@ impl Config {
                     Some(_) => ems::scenario::LimitModel::Puf,
                     None => scenario.ems.limit,
                 };
-                make_out_dir(&out)?;
+                let out = crate::output::OutDir::open(&out, "plan", force)?;
                 Config::Plan(PlanConfig {
                     scenario,
                     load,

@@ -4,11 +4,12 @@ use crate::cli::{
     BenchPowerflowConfig, CalibrateConfig, Config, LimitsConfig, LimitsOutput, PlanConfig,
     PowerflowConfig,
 };
+use crate::outln;
+use crate::output::{display_path, emit_stdout, write_atomic};
 use anyhow::{Context, Result};
 use num_complex::Complex64;
 use plant::network::ControlMode;
 use plant::phasor::PowerFlow;
-use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
@@ -52,23 +53,21 @@ fn plan(c: &PlanConfig) -> Result<()> {
     eprintln!(
         "gfems: planning {} from {} and {}",
         c.scenario.name,
-        c.load.display(),
-        c.pv.display()
+        display_path(&c.load),
+        display_path(&c.pv)
     );
     let d = ems::day_ahead::plan(&c.scenario, &c.load, &c.pv, Some(c.limit))
         .context("day-ahead planning")?;
-    write_atomic(&c.out.join("plan.csv"), &ems::report::plan_csv(&d))?;
-    write_atomic(
-        &c.out.join("plan.json"),
-        &ems::report::plan_json(&d, &c.scenario.name),
-    )?;
-    write_atomic(&c.out.join("plan.svg"), &ems::report::plan_svg(&d))?;
+    c.out.write("plan.csv", &ems::report::plan_csv(&d))?;
+    c.out
+        .write("plan.json", &ems::report::plan_json(&d, &c.scenario.name))?;
+    c.out.write("plan.svg", &ems::report::plan_svg(&d))?;
     let t = &d.plan.totals;
-    println!(
+    outln!(
         "{} intervals of {:.0} s, limit {:?}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh; max PUF {:.3}, max VUF {:.2} % (plant); status {:?}; {} plant-coupling pass(es), max |P_plan - P_plant| {:.1} kW; {:.2} s",
         d.problem.intervals(),
         d.problem.dt_s,
-        d.limit,
+        crate::cli::limit_name(d.limit),
         d.puf_limit
             .map(|p| format!(
                 " ({} <= {p:.3}; plant max {:.3})",
@@ -90,7 +89,7 @@ fn plan(c: &PlanConfig) -> Result<()> {
         d.wall_s
     );
     for b in d.plan.binding.iter().take(8) {
-        println!(
+        outln!(
             "binding: {:?}{} intervals {}-{} (max dual {:.3})",
             b.constraint,
             b.phase
@@ -102,12 +101,12 @@ fn plan(c: &PlanConfig) -> Result<()> {
         );
     }
     for r in &d.confirmation.reasons {
-        println!("plant: {r}");
+        outln!("plant: {r}");
     }
-    println!("wrote {}", c.out.display());
+    outln!("{}", c.out.wrote("plan.csv", &["plan.json", "plan.svg"]));
     if d.plan.status == ems::problem::PlanStatus::WithSlack {
         return Err(PlanWithSlack {
-            out: c.out.display().to_string(),
+            out: display_path(c.out.path()),
             count: d.plan.violations.len(),
             largest: d
                 .plan
@@ -120,7 +119,7 @@ fn plan(c: &PlanConfig) -> Result<()> {
     }
     if !d.confirmation.confirmed {
         return Err(PlanUnconfirmed {
-            out: c.out.display().to_string(),
+            out: display_path(c.out.path()),
             reason: d
                 .confirmation
                 .reasons
@@ -131,16 +130,6 @@ fn plan(c: &PlanConfig) -> Result<()> {
         }
         .into());
     }
-    Ok(())
-}
-
-/// Writes `text` to `path` atomically (temporary file in the same directory, renamed).
-pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -163,31 +152,29 @@ fn limits(c: &LimitsConfig) -> Result<()> {
     let points: usize = results.iter().map(|r| r.pcc.len() + r.feeder.len()).sum();
     match c.output {
         LimitsOutput::Curves => {
-            write_atomic(
-                &c.out.join("curves.csv"),
-                &ems::limits::curves_csv(&results),
-            )?;
-            write_atomic(
-                &c.out.join("curves.svg"),
+            c.out
+                .write("curves.csv", &ems::limits::curves_csv(&results))?;
+            c.out.write(
+                "curves.svg",
                 &ems::limits::curves_svg(&results, NetworkKind::Feeder, c.basis),
             )?;
-            write_atomic(
-                &c.out.join("curves_pcc.svg"),
+            c.out.write(
+                "curves_pcc.svg",
                 &ems::limits::curves_svg(&results, NetworkKind::Pcc, c.basis),
             )?;
         }
         LimitsOutput::Table => {
-            write_atomic(
-                &c.out.join("limits.csv"),
+            c.out.write(
+                "limits.csv",
                 &ems::limits::limits_csv(&results, c.basis, &settings),
             )?;
-            write_atomic(
-                &c.out.join("limits.json"),
+            c.out.write(
+                "limits.json",
                 &ems::limits::limits_json(&results, c.basis, &settings),
             )?;
         }
     }
-    println!(
+    outln!(
         "{} operating points solved in {:.2} s",
         points,
         t0.elapsed().as_secs_f64()
@@ -206,7 +193,7 @@ fn limits(c: &LimitsConfig) -> Result<()> {
                     )
                 })
                 .collect();
-            println!(
+            outln!(
                 "{:<10} VUF <= {:.0} %: worst-case PUF limit {}",
                 r.config,
                 u * 100.0,
@@ -214,7 +201,11 @@ fn limits(c: &LimitsConfig) -> Result<()> {
             );
         }
     }
-    println!("wrote {}", c.out.display());
+    let last = match c.output {
+        LimitsOutput::Curves => c.out.wrote("curves.svg", &["curves.csv", "curves_pcc.svg"]),
+        LimitsOutput::Table => c.out.wrote("limits.csv", &["limits.json"]),
+    };
+    outln!("{last}");
     Ok(())
 }
 
@@ -231,14 +222,14 @@ fn calibrate(c: &CalibrateConfig) -> Result<()> {
     spec.transformer.zm0_pu = Complex64::new(0.0, x);
     let check =
         plant::unbalance::calibration_limit(&spec, 60.0, c.vuf, plant::unbalance::Basis::Meter)?;
-    println!(
+    outln!(
         "three-limb zero-sequence magnetising reactance: zm0_x_pu = {x:.4} (pu on {:.0} kVA, {:.2} kV); calibration curve reaches VUF {:.1} % at PUF {check:.4}",
         spec.transformer.rating_va / 1e3,
         spec.transformer.v_hv_v / 1e3,
         c.vuf * 100.0
     );
     // The paper's three configurations on the calibration curve, every basis.
-    println!("calibration curve (lumped loads, pf 1, half load, supplying, worst pattern):");
+    outln!("calibration curve (lumped loads, pf 1, half load, supplying, worst pattern):");
     for (cfg, u) in ems::limits::paper_configs(&c.scenario)
         .iter()
         .zip([c.vuf, c.vuf, 0.01])
@@ -251,16 +242,19 @@ fn calibrate(c: &CalibrateConfig) -> Result<()> {
             let l = plant::unbalance::calibration_limit(&sp, 60.0, u, b)?;
             cells.push(format!("{} {l:.4}", b.label()));
         }
-        println!("  {label:<9} VUF {:.0} %: {}", u * 100.0, cells.join(", "));
+        outln!("  {label:<9} VUF {:.0} %: {}", u * 100.0, cells.join(", "));
     }
     Ok(())
 }
 
 fn load_script(master: &Path) -> Result<plant::dss::DssScript> {
     let script = plant::dss::read_file(master)
-        .with_context(|| format!("reading OpenDSS script {}", master.display()))?;
+        .with_context(|| format!("reading OpenDSS script {}", display_path(master)))?;
     for w in &script.warnings {
-        eprintln!("gfems: warning: {w}");
+        eprintln!(
+            "gfems: warning: {}",
+            crate::output::printable(&w.to_string())
+        );
     }
     Ok(script)
 }
@@ -269,13 +263,13 @@ fn powerflow(c: &PowerflowConfig) -> Result<()> {
     use std::fmt::Write as _;
     let script = load_script(&c.master)?;
     let mut pf = PowerFlow::new(&script.network)
-        .with_context(|| format!("compiling the circuit of {}", c.master.display()))?;
+        .with_context(|| format!("compiling the circuit of {}", display_path(&c.master)))?;
     if let Some(t) = c.tolerance_pu {
         pf.set_tolerance_pu(t);
     }
     let report = pf
         .solve()
-        .with_context(|| format!("solving {}", c.master.display()))?;
+        .with_context(|| format!("solving {}", display_path(&c.master)))?;
     let dead = pf.dead_nodes();
     if !dead.is_empty() {
         let names: Vec<String> = dead
@@ -293,6 +287,10 @@ fn powerflow(c: &PowerflowConfig) -> Result<()> {
     if let Some(path) = &c.voltages {
         write_voltages(&pf, path)?;
     }
+    let wrote = c
+        .voltages
+        .as_deref()
+        .map(|p| format!("wrote {}\n", display_path(p)));
     let net = pf.network();
     let mut out = String::new();
     writeln!(out, "circuit {}", net.name)?;
@@ -366,17 +364,8 @@ fn powerflow(c: &PowerflowConfig) -> Result<()> {
             r.name, r.transformer, r.tap_pu, r.step, r.v_compensated_v
         )?;
     }
+    out.push_str(wrote.as_deref().unwrap_or_default());
     emit_stdout(&out)
-}
-
-/// Writes a command's report to stdout. A closed pipe (`gfems powerflow ... | head`)
-/// ends the output quietly instead of panicking as `println!` would.
-fn emit_stdout(text: &str) -> Result<()> {
-    let mut so = std::io::stdout().lock();
-    match so.write_all(text.as_bytes()).and_then(|()| so.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(()),
-    }
 }
 
 /// Phase nodes (1..=3) and their pu magnitudes.
@@ -425,23 +414,16 @@ fn write_voltages(pf: &PowerFlow, path: &Path) -> Result<()> {
         })
         .collect();
     rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.cmp(&b.1)));
-    let tmp = path.with_extension("csv.partial");
-    {
-        let f =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        writeln!(w, "bus,phase,vmag_pu,vang_deg,vmag_v")?;
-        for (bus, node, vpu, ang, vmag_v) in rows {
-            writeln!(
-                w,
-                "{bus},{node},{vpu:.9},{:.6},{vmag_v:.6}",
-                ang.to_degrees()
-            )?;
-        }
-        w.flush()?;
+    use std::fmt::Write as _;
+    let mut text = String::from("bus,phase,vmag_pu,vang_deg,vmag_v\n");
+    for (bus, node, vpu, ang, vmag_v) in rows {
+        let _ = writeln!(
+            text,
+            "{bus},{node},{vpu:.9},{:.6},{vmag_v:.6}",
+            ang.to_degrees()
+        );
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    write_atomic(path, &text)
 }
 
 /// Load multiplier of time-series step `k` of `n`: a slow daily swing with a faster
@@ -479,7 +461,7 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
     let ts_s = t1.elapsed().as_secs_f64();
     let rate = c.steps as f64 / ts_s;
     if c.json {
-        println!(
+        outln!(
             "{{\"tool\":\"gfems\",\"nodes\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
             pf.nodes().len(),
             snap_s * 1e6,
@@ -491,13 +473,13 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
             c.tolerance_pu
         );
     } else {
-        println!("nodes: {}", pf.nodes().len());
-        println!(
+        outln!("nodes: {}", pf.nodes().len());
+        outln!(
             "snapshot from no-load start: {:.2} us ({:.1} iterations)",
             snap_s * 1e6,
             snap_iters as f64 / c.snapshots as f64
         );
-        println!(
+        outln!(
             "time series: {} steps in {:.3} s = {:.0} solves/s ({:.2} iterations per step, tolerance {} pu)",
             c.steps,
             ts_s,

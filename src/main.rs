@@ -7,6 +7,7 @@
 
 mod cli;
 mod commands;
+mod output;
 mod run;
 mod simulate;
 
@@ -17,16 +18,16 @@ fn main() -> ExitCode {
     let config = match cli::Config::from_raw(raw) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("gfems: {e:#}");
+            eprintln!("gfems: {}", output::printable(&format!("{e:#}")));
             return ExitCode::from(2);
         }
     };
     match commands::run(config) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("gfems: error: {e}");
+            eprintln!("gfems: error: {}", output::printable(&e.to_string()));
             for cause in e.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+                eprintln!("  caused by: {}", output::printable(&cause.to_string()));
             }
             if e.downcast_ref::<commands::PlanWithSlack>().is_some()
                 || e.downcast_ref::<commands::PlanUnconfirmed>().is_some()

@@ -9,7 +9,8 @@
 //! interval's results depend only on that state and the inputs, the resumed day ends with
 //! the same results as an uninterrupted run. The final files are written atomically.
 
-use crate::commands::write_atomic;
+use crate::outln;
+use crate::output::{display_path, OutDir};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use ems::real_time::RealTimeState;
@@ -56,9 +57,12 @@ pub struct RunArgs {
     /// Unbalance limit model (default: the scenario's).
     #[arg(long, value_parser = ["puf", "sequence"])]
     limit: Option<String>,
-    /// Output directory (created if missing).
-    #[arg(long, default_value = "out")]
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "out/run")]
     out: PathBuf,
+    /// Write into an output folder that holds another command's outputs.
+    #[arg(long)]
+    force: bool,
     /// Continue the run whose journal is in the output directory.
     #[arg(long)]
     resume: bool,
@@ -83,7 +87,7 @@ pub struct RunConfig {
     scenario: Scenario,
     profiles: [PathBuf; 4],
     limit: LimitModel,
-    out: PathBuf,
+    out: OutDir,
     resume: bool,
     stop_after: Option<usize>,
 }
@@ -95,7 +99,7 @@ impl RunArgs {
     pub fn check(self) -> Result<RunConfig> {
         let path = self.scenario.unwrap_or_else(default_scenario);
         if !path.is_file() {
-            bail!("scenario file {} does not exist", path.display());
+            bail!("scenario file {} does not exist", display_path(&path));
         }
         let mut s = Scenario::from_file(&path)?;
         if let Some(v) = self.plant_step_s {
@@ -143,7 +147,7 @@ impl RunArgs {
         let profiles = [fl, al, fp, ap];
         for (p, role) in profiles.iter().zip(ROLES) {
             if !p.is_file() {
-                bail!("{role} profile {} does not exist", p.display());
+                bail!("{role} profile {} does not exist", display_path(p));
             }
         }
         // Every profile is read and checked (units, window) before any work.
@@ -160,26 +164,25 @@ impl RunArgs {
                     prof.resample(&w, s.ems.plant_step_s)
                         .map_err(|e| Box::new(e).into())
                 })
-                .with_context(|| format!("{role} profile {}", p.display()))?;
+                .with_context(|| format!("{role} profile {}", display_path(p)))?;
         }
         let limit = match self.limit.as_deref() {
             Some("sequence") => LimitModel::Sequence,
             Some(_) => LimitModel::Puf,
             None => s.ems.limit,
         };
-        std::fs::create_dir_all(&self.out)
-            .with_context(|| format!("cannot create output directory {}", self.out.display()))?;
+        let out = OutDir::open(&self.out, "run", self.force)?;
         if self.resume && !self.out.join(JOURNAL).is_file() {
             bail!(
                 "--resume: no journal {} to continue",
-                self.out.join(JOURNAL).display()
+                display_path(&self.out.join(JOURNAL))
             );
         }
         Ok(RunConfig {
             scenario: s,
             profiles,
             limit,
-            out: self.out,
+            out,
             resume: self.resume,
             stop_after: self.stop_after,
         })
@@ -215,7 +218,7 @@ fn fingerprint(c: &RunConfig) -> Result<String> {
         format!("{s:?}|{:?}|{}", c.limit, env!("CARGO_PKG_VERSION")).as_bytes(),
     );
     for p in &c.profiles {
-        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+        let bytes = std::fs::read(p).with_context(|| format!("reading {}", display_path(p)))?;
         fnv(&mut h, &bytes);
         fnv(&mut h, b"|");
     }
@@ -225,19 +228,19 @@ fn fingerprint(c: &RunConfig) -> Result<String> {
 /// Reads the journal: the records of the finished intervals, in order. A last line cut
 /// short by a kill is dropped (and cut from the file).
 fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecord>> {
-    let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", display_path(path)))?;
     let mut lines = std::io::BufReader::new(f).lines();
     let first = lines
         .next()
         .transpose()
-        .with_context(|| format!("reading {}", path.display()))?
-        .with_context(|| format!("{}: empty journal", path.display()))?;
+        .with_context(|| format!("reading {}", display_path(path)))?
+        .with_context(|| format!("{}: empty journal", display_path(path)))?;
     let h = JournalHeader::from_line(&first)
-        .with_context(|| format!("{}:1: not a gfems run journal", path.display()))?;
+        .with_context(|| format!("{}:1: not a gfems run journal", display_path(path)))?;
     if h != *header {
         bail!(
             "{}:1: the journal is of another run (fingerprint {} over {} intervals; this run: {} over {}): rerun without --resume",
-            path.display(),
+            display_path(path),
             h.fingerprint,
             h.intervals,
             header.fingerprint,
@@ -248,7 +251,7 @@ fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecor
     let mut good_bytes = first.len() + 1;
     let all: Vec<String> = lines
         .collect::<std::io::Result<_>>()
-        .with_context(|| format!("reading {}", path.display()))?;
+        .with_context(|| format!("reading {}", display_path(path)))?;
     let n = all.len();
     for (i, line) in all.into_iter().enumerate() {
         match IntervalRecord::from_line(&line) {
@@ -256,7 +259,7 @@ fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecor
                 if r.interval != records.len() {
                     bail!(
                         "{}:{}: interval {} where {} was expected",
-                        path.display(),
+                        display_path(path),
                         i + 2,
                         r.interval,
                         records.len()
@@ -268,19 +271,19 @@ fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecor
             Err(e) if i + 1 == n => {
                 eprintln!(
                     "gfems: {}:{}: dropping an interval cut short ({e})",
-                    path.display(),
+                    display_path(path),
                     i + 2
                 );
             }
-            Err(e) => bail!("{}:{}: {e}", path.display(), i + 2),
+            Err(e) => bail!("{}:{}: {e}", display_path(path), i + 2),
         }
     }
     let f = std::fs::OpenOptions::new()
         .write(true)
         .open(path)
-        .with_context(|| format!("opening {}", path.display()))?;
+        .with_context(|| format!("opening {}", display_path(path)))?;
     f.set_len(good_bytes as u64)
-        .with_context(|| format!("truncating {}", path.display()))?;
+        .with_context(|| format!("truncating {}", display_path(path)))?;
     Ok(records)
 }
 
@@ -294,7 +297,7 @@ impl Journal {
     fn create(path: &Path, header: &JournalHeader) -> Result<Self> {
         let mut j = Self {
             file: std::fs::File::create(path)
-                .with_context(|| format!("creating {}", path.display()))?,
+                .with_context(|| format!("creating {}", display_path(path)))?,
             path: path.to_path_buf(),
         };
         j.append_line(&header.to_line())?;
@@ -306,7 +309,7 @@ impl Journal {
             file: std::fs::OpenOptions::new()
                 .append(true)
                 .open(path)
-                .with_context(|| format!("opening {}", path.display()))?,
+                .with_context(|| format!("opening {}", display_path(path)))?,
             path: path.to_path_buf(),
         })
     }
@@ -319,7 +322,7 @@ impl Journal {
             .write_all(text.as_bytes())
             .and_then(|_| self.file.flush())
             .and_then(|_| self.file.sync_data())
-            .with_context(|| format!("appending to {}", self.path.display()))
+            .with_context(|| format!("appending to {}", display_path(&self.path)))
     }
 }
 
@@ -389,11 +392,11 @@ pub fn run(c: RunConfig) -> Result<()> {
         "gfems: {} ({}), limit {:?}: forecast {} + {}, actual {} + {}",
         s.name,
         s.config_label(),
-        c.limit,
-        fl.display(),
-        fp.display(),
-        al.display(),
-        ap.display()
+        crate::cli::limit_name(c.limit),
+        display_path(fl),
+        display_path(fp),
+        display_path(al),
+        display_path(ap)
     );
     let da = ems::day_ahead::plan(s, fl, fp, Some(c.limit)).context("day-ahead planning")?;
     let da_s = t0.elapsed().as_secs_f64();
@@ -412,10 +415,11 @@ pub fn run(c: RunConfig) -> Result<()> {
         eprintln!(
             "gfems: resuming after {} of {n} intervals from {}",
             r.len(),
-            jpath.display()
+            display_path(&jpath)
         );
         (r, Journal::open(&jpath)?)
     } else {
+        c.out.claim()?;
         (Vec::new(), Journal::create(&jpath, &header)?)
     };
     if let Some(last) = records.last() {
@@ -432,7 +436,7 @@ pub fn run(c: RunConfig) -> Result<()> {
             eprintln!(
                 "gfems: stopped after {} of {n} intervals as asked; the journal {} is kept, continue with --resume",
                 cl.next_interval(),
-                jpath.display()
+                display_path(&jpath)
             );
             return Ok(());
         }
@@ -452,7 +456,7 @@ pub fn run(c: RunConfig) -> Result<()> {
     let (updated, rebuilt, full) = cl.real_time().solver_counts();
     let mut profiles = BTreeMap::new();
     for (p, role) in c.profiles.iter().zip(ROLES) {
-        profiles.insert(role.to_string(), p.display().to_string());
+        profiles.insert(role.to_string(), display_path(p));
     }
     let group_names = da.group_names.clone();
     let timing = Timing {
@@ -466,18 +470,15 @@ pub fn run(c: RunConfig) -> Result<()> {
     };
     let out = &c.out;
     let e_kwh = s.bess.energy_kwh;
-    write_atomic(&out.join("plan.csv"), &ems::report::plan_csv(&da))?;
-    write_atomic(
-        &out.join("intervals.csv"),
+    out.write("plan.csv", &ems::report::plan_csv(&da))?;
+    out.write(
+        "intervals.csv",
         &run_report::intervals_csv(&records, &group_names, e_kwh),
     )?;
-    write_atomic(&out.join("steps.csv"), &run_report::steps_csv(&records))?;
-    write_atomic(
-        &out.join("violations.csv"),
-        &run_report::violations_csv(&records),
-    )?;
-    write_atomic(&out.join("events.csv"), &run_report::events_csv(&records))?;
-    write_atomic(&out.join("fig6.svg"), &run_report::fig6_svg(&records, &da))?;
+    out.write("steps.csv", &run_report::steps_csv(&records))?;
+    out.write("violations.csv", &run_report::violations_csv(&records))?;
+    out.write("events.csv", &run_report::events_csv(&records))?;
+    out.write("fig6.svg", &run_report::fig6_svg(&records, &da))?;
     let inputs = SummaryInputs {
         scenario: &s.name,
         da: &da,
@@ -490,20 +491,17 @@ pub fn run(c: RunConfig) -> Result<()> {
         timing,
     };
     let summary = run_report::summarize(&records, &inputs);
-    write_atomic(
-        &out.join("report.html"),
+    out.write(
+        "report.html",
         &run_report::report_html(&summary, &records, &da),
     )?;
-    write_atomic(
-        &out.join("summary.json"),
-        &run_report::summary_json(&summary),
-    )?;
+    out.write("summary.json", &run_report::summary_json(&summary))?;
     let by_kind: Vec<String> = summary
         .violations_by_kind
         .iter()
         .map(|(k, v)| format!("{k} {v}"))
         .collect();
-    println!(
+    outln!(
         "{} intervals ({} from the journal), limit {}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh (day-ahead plan: shed {:.0}, curtailed {:.0}); max VUF {:.2} %, max PUF {:.3}, V {:.4}..{:.4} pu, SOC {:.1} -> {:.1} %",
         summary.intervals,
         from_journal,
@@ -524,19 +522,19 @@ pub fn run(c: RunConfig) -> Result<()> {
         summary.soc_start_pct,
         summary.soc_end_pct
     );
-    println!(
+    outln!(
         "violations: {} ({}) in {} interval(s); see {}",
         summary.violations,
         by_kind.join(", "),
         summary.violation_intervals,
-        out.join("violations.csv").display()
+        display_path(&out.join("violations.csv"))
     );
     let ev: Vec<String> = summary
         .events_by_kind
         .iter()
         .map(|(k, v)| format!("{k} {v}"))
         .collect();
-    println!(
+    outln!(
         "protection: {} UFLS trips, {} blackouts; unplanned shed {:.0} kWh, unplanned curtailment {:.0} kWh, blackout {:.0} kWh; f {:.3}..{:.3} Hz, inverter current up to {:.3} pu; events: {}; see {}",
         summary.ufls_trips,
         summary.blackouts,
@@ -547,9 +545,9 @@ pub fn run(c: RunConfig) -> Result<()> {
         summary.f_max_hz,
         summary.i_max_pu,
         if ev.is_empty() { "none".to_string() } else { ev.join(", ") },
-        out.join("events.csv").display()
+        display_path(&out.join("events.csv"))
     );
-    println!(
+    outln!(
         "wall {:.2} s (day-ahead {:.2} s, closed loop {:.2} s of which re-planning {:.2} s; solver: {} updated in place, {} rebuilt, {} full)",
         summary.wall_s,
         timing.day_ahead_s,
@@ -559,6 +557,21 @@ pub fn run(c: RunConfig) -> Result<()> {
         rebuilt,
         full
     );
-    println!("wrote {}", out.display());
+    outln!(
+        "{}",
+        out.wrote(
+            "report.html",
+            &[
+                "summary.json",
+                "intervals.csv",
+                "steps.csv",
+                "violations.csv",
+                "events.csv",
+                "fig6.svg",
+                "plan.csv",
+                "journal.jsonl"
+            ]
+        )
+    );
     Ok(())
 }

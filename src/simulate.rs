@@ -24,7 +24,8 @@
 //! - `waveforms.svg`: per scheme (side by side) the PCC phase RMS voltages and, below, V2
 //!   and V0, around the step (the paper's Fig. 4).
 
-use crate::commands::write_atomic;
+use crate::outln;
+use crate::output::display_path;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use ems::emt_window::emt_plant_options;
@@ -79,9 +80,12 @@ pub struct SimulateArgs {
     /// Recording interval of waveforms.csv, us (a multiple of the 50 us step).
     #[arg(long, default_value_t = 500.0)]
     record_every_us: f64,
-    /// Output directory (created if missing).
-    #[arg(long, default_value = "out")]
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "out/simulate")]
     out: PathBuf,
+    /// Write into an output folder that holds another command's outputs.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Which network the plant is on.
@@ -141,15 +145,18 @@ pub struct SimulateConfig {
     pub notch_q: f64,
     /// Record every this many EMT steps.
     pub decimate: usize,
-    /// Output directory (exists).
-    pub out: PathBuf,
+    /// Output folder (exists; locked).
+    pub out: crate::output::OutDir,
 }
 
 impl SimulateArgs {
     /// Checks the arguments, reads the scenario and creates the output directory.
     pub fn check(self) -> Result<SimulateConfig> {
         if !self.scenario.is_file() {
-            bail!("scenario file {} does not exist", self.scenario.display());
+            bail!(
+                "scenario file {} does not exist",
+                display_path(&self.scenario)
+            );
         }
         let mut scenario = Scenario::from_file(&self.scenario)?;
         if let Some(q) = self.notch_q {
@@ -207,8 +214,7 @@ impl SimulateArgs {
                 self.record_every_us
             );
         }
-        std::fs::create_dir_all(&self.out)
-            .with_context(|| format!("cannot create output directory {}", self.out.display()))?;
+        let out = crate::output::OutDir::open(&self.out, "simulate", self.force)?;
         Ok(SimulateConfig {
             event,
             scenario,
@@ -218,7 +224,7 @@ impl SimulateArgs {
             step_at_s: self.step_at,
             notch_q,
             decimate: n.round() as usize,
-            out: self.out,
+            out,
         })
     }
 }
@@ -374,15 +380,16 @@ pub fn run(c: SimulateConfig) -> Result<()> {
             metrics,
         });
     }
-    write_atomic(&c.out.join("waveforms.csv"), &waveforms_csv(&runs))?;
-    write_atomic(
-        &c.out.join("metrics.json"),
+    c.out.write("waveforms.csv", &waveforms_csv(&runs))?;
+    c.out.write(
+        "metrics.json",
         &metrics_json(&c, &pts, &runs, net_label, v_base, i_base),
     )?;
-    write_atomic(&c.out.join("waveforms.svg"), &waveforms_svg(&c, &runs))?;
-    println!(
-        "wrote waveforms.csv, metrics.json, waveforms.svg to {} ({:.1} s)",
-        c.out.display(),
+    c.out.write("waveforms.svg", &waveforms_svg(&c, &runs))?;
+    outln!(
+        "{}; {:.1} s",
+        c.out
+            .wrote("waveforms.svg", &["waveforms.csv", "metrics.json"]),
         t0.elapsed().as_secs_f64()
     );
     Ok(())
@@ -665,7 +672,7 @@ impl BenchEmtConfig {
         json: bool,
     ) -> Result<Self> {
         if !scenario.is_file() {
-            bail!("scenario file {} does not exist", scenario.display());
+            bail!("scenario file {} does not exist", display_path(scenario));
         }
         let scenario = Scenario::from_file(scenario)?;
         let networks = parse_networks(network)?;
@@ -731,7 +738,7 @@ pub fn bench(c: &BenchEmtConfig) -> Result<()> {
                 )
             })
             .collect();
-        println!(
+        outln!(
             "{{\"dt_s\": {}, \"simulated_s\": {}, \"repeats\": {}, \"results\": [{}]}}",
             num(DT_S),
             num(c.simulated_s),
@@ -739,14 +746,14 @@ pub fn bench(c: &BenchEmtConfig) -> Result<()> {
             items.join(", ")
         );
     } else {
-        println!(
+        outln!(
             "EMT at {} us, best of {} runs of {} s simulated, one thread:",
             DT_S * 1e6,
             c.repeats,
             c.simulated_s
         );
         for (n, s, nodes, comps, rate, rt) in &rows {
-            println!(
+            outln!(
                 "  {n:6} {s}: {nodes:4} nodes, {comps:3} components: {rate:>10.0} steps/s, {rt:7.1}x real time"
             );
         }
