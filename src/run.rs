@@ -478,7 +478,7 @@ pub fn run(c: RunConfig) -> Result<()> {
     out.write("steps.csv", &run_report::steps_csv(&records))?;
     out.write("violations.csv", &run_report::violations_csv(&records))?;
     out.write("events.csv", &run_report::events_csv(&records))?;
-    out.write("fig6.svg", &run_report::fig6_svg(&records, &da))?;
+    out.write("fig6.svg", &run_report::fig6_svg(&records, &da, s))?;
     let inputs = SummaryInputs {
         scenario: &s.name,
         da: &da,
@@ -493,7 +493,7 @@ pub fn run(c: RunConfig) -> Result<()> {
     let summary = run_report::summarize(&records, &inputs);
     out.write(
         "report.html",
-        &run_report::report_html(&summary, &records, &da),
+        &run_report::report_html(&summary, &records, &da, s),
     )?;
     out.write("summary.json", &run_report::summary_json(&summary))?;
     let by_kind: Vec<String> = summary

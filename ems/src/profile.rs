@@ -150,6 +150,14 @@ pub enum ProfileError {
         /// What the CSV reader said.
         message: String,
     },
+    /// The file is empty (no header line).
+    #[error("{}: the file is empty; a profile is a CSV file with a header line `time,<value>` and one row per instant, e.g. `2019-07-24T07:00:00,0.85` ({kind})", file.display())]
+    Empty {
+        /// Profile file.
+        file: PathBuf,
+        /// What the file should hold.
+        kind: ProfileKind,
+    },
     /// The header has no `time` column.
     #[error("{}:1: no `time` column (header: {header})", file.display())]
     NoTimeColumn {
@@ -651,6 +659,9 @@ pub fn parse_profile(
         }
     };
     let header = rdr.headers().map_err(|e| csv_err(e, 1))?.clone();
+    if header.iter().all(|h| h.trim().is_empty()) {
+        return Err(ProfileError::Empty { file, kind });
+    }
     let names: Vec<String> = header
         .iter()
         .map(|h| h.trim_start_matches('\u{feff}').to_ascii_lowercase())

@@ -10,7 +10,7 @@
 //! `v_max_pu`.
 
 use crate::day_ahead::DayAhead;
-use crate::svg::{Chart, Series};
+use crate::svg::{Chart, Series, DASHES, PALETTE};
 use std::fmt::Write;
 
 /// Schema version of `plan.json`.
@@ -223,43 +223,53 @@ pub fn plan_svg(d: &DayAhead) -> String {
         .collect();
     let shed: Vec<f64> = (0..n).map(|t| p.shed_kw[t].iter().sum()).collect();
     let zip = |v: &[f64]| h.iter().copied().zip(v.iter().copied()).collect::<Vec<_>>();
-    let mut a = Chart::new("(a) Power", "hour", "kW");
+    let mut a = Chart::new("(a) Power", "time of day (h)", "power (kW)");
     a.series.push(Series::line(
         "PV available",
-        "#ff7f0e",
+        PALETTE[3],
         zip(&pr.pv_avail_kw),
     ));
     let used: Vec<f64> = (0..n)
         .map(|t| pr.pv_avail_kw[t] - p.curtail_kw[t])
         .collect();
     a.series
-        .push(Series::line("PV used", "#d62728", zip(&used)));
+        .push(Series::line("PV used", PALETTE[1], zip(&used)));
     let served: Vec<f64> = (0..n).map(|t| demand[t] - shed[t]).collect();
     a.series
-        .push(Series::line("load served", "#1f77b4", zip(&served)));
+        .push(Series::line("load served", PALETTE[0], zip(&served)));
     a.series
-        .push(Series::line("load shed", "#7f7f7f", zip(&shed)));
+        .push(Series::line("load shed", PALETTE[7], zip(&shed)));
     let bess: Vec<f64> = (0..n).map(|t| p.p_kw[t].iter().sum()).collect();
-    a.series.push(Series::line("BESS", "#2ca02c", zip(&bess)));
+    a.series.push(Series::line("BESS", PALETTE[2], zip(&bess)));
+    for (k, s) in a.series.iter_mut().enumerate() {
+        s.dash = DASHES[k % DASHES.len()].into();
+    }
     for s in &mut a.series {
         s.markers = false;
     }
-    let mut b = Chart::new("(b) State of charge", "hour", "SOC (%)");
+    let mut b = Chart::new("(b) State of charge", "time of day (h)", "SOC (%)");
     let soc_end: Vec<f64> = p.soc_pct[1..].to_vec();
-    b.series.push(Series::line("SOC", "#2ca02c", zip(&soc_end)));
-    b.hline(pr.bess.soc_min_pct, "SOC min");
-    b.hline(pr.bess.soc_max_pct, "SOC max");
+    b.series
+        .push(Series::line("SOC", PALETTE[0], zip(&soc_end)));
+    b.hline(
+        pr.bess.soc_min_pct,
+        &format!("SOC min {} %", pr.bess.soc_min_pct),
+    );
+    b.hline(
+        pr.bess.soc_max_pct,
+        &format!("SOC max {} %", pr.bess.soc_max_pct),
+    );
     b.y_range = Some((0.0, 100.0));
-    let mut c = Chart::new("(c) Unbalance", "hour", "PUF (ratio), VUF (%)");
+    let mut c = Chart::new("(c) Unbalance", "time of day (h)", "PUF (ratio), VUF (%)");
     c.series
-        .push(Series::line("PUF (plan)", "#9467bd", zip(&p.puf)));
+        .push(Series::line("PUF (plan)", PALETTE[4], zip(&p.puf)));
     let vuf: Vec<f64> = d.plant.iter().map(|x| x.vuf_pct).collect();
     c.series
-        .push(Series::line("VUF % (plant)", "#8c564b", zip(&vuf)));
+        .push(Series::line("VUF % (plant)", PALETTE[5], zip(&vuf)));
     if let Some(l) = d.puf_limit {
-        c.hline(l, "PUF limit");
+        c.hline(l, &format!("PUF limit {l:.3}"));
     }
-    c.hline(d.vuf_limit_pct, "VUF limit %");
+    c.hline(d.vuf_limit_pct, &format!("VUF limit {} %", d.vuf_limit_pct));
     for ch in [&mut b, &mut c] {
         for s in &mut ch.series {
             s.markers = false;

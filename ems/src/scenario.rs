@@ -612,7 +612,8 @@ impl Scenario {
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ScenarioError> {
         let mut s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Syntax {
             file: path.to_path_buf(),
-            message: e.to_string().trim_end().replace('\n', " "),
+            // Multi-line: toml's caret snippet points at the column only line by line.
+            message: format!("\n{}", e.to_string().trim_end()),
         })?;
         s.origin = path.to_path_buf();
         s.check()?;
