@@ -25,8 +25,6 @@ use std::fmt::Write;
 
 /// ANSI C84.1 range A (service voltage), pu of nominal.
 pub const ANSI_A_PU: (f64, f64) = (0.95, 1.05);
-/// ANSI C84.1 range B (service voltage), pu of nominal.
-pub const ANSI_B_PU: (f64, f64) = (0.917, 1.058);
 
 const X_LABEL: &str = "time of day (h)";
 const PHASES: [char; 3] = ['a', 'b', 'c'];
