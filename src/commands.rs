@@ -64,7 +64,7 @@ fn plan(c: &PlanConfig) -> Result<()> {
     c.out.write("plan.svg", &ems::report::plan_svg(&d))?;
     let t = &d.plan.totals;
     outln!(
-        "{} intervals of {:.0} s, limit {:?}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh; max PUF {:.3}, max VUF {:.2} % (plant); status {:?}; {} plant-coupling pass(es), max |P_plan - P_plant| {:.1} kW; {:.2} s",
+        "{} intervals of {:.0} s, limit {}{}: served {:.0} kWh, shed {:.0} kWh, curtailed {:.0} kWh; max PUF {:.3}, max VUF {:.2} % (plant); status {:?}; {} plant-coupling pass(es), max |P_plan - P_plant| {:.1} kW; {:.2} s",
         d.problem.intervals(),
         d.problem.dt_s,
         crate::cli::limit_name(d.limit),

@@ -25,8 +25,9 @@ pub const MARKER: &str = ".gfems-outputs";
 pub struct OutDir {
     path: PathBuf,
     command: &'static str,
-    /// This process created the folder (it removes it again if it stays empty).
-    created: bool,
+    /// The topmost folder this process created for `path` (it removes them again,
+    /// `path` up to it, if they stay empty).
+    created: Option<PathBuf>,
     /// The marker is written (with the first output).
     claimed: Cell<bool>,
     /// The folder opened and locked (`flock`, exclusive); the lock ends with the file.
@@ -43,7 +44,11 @@ impl OutDir {
                 "--out {shown} is a file, not a folder: give a folder path (it is created if missing), or move the file away"
             );
         }
-        let created = !path.exists();
+        let created = path
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+            .last()
+            .map(Path::to_path_buf);
         std::fs::create_dir_all(path).map_err(|e| {
             anyhow::anyhow!(
                 "--out {shown}: cannot create the output folder ({e}); is a part of the path a file?"
@@ -117,8 +122,12 @@ impl OutDir {
 impl Drop for OutDir {
     fn drop(&mut self) {
         // `remove_dir` removes only an empty folder: outputs and journals stay.
-        if self.created && !self.claimed.get() {
-            let _ = std::fs::remove_dir(&self.path);
+        if let (Some(top), false) = (&self.created, self.claimed.get()) {
+            for dir in self.path.ancestors() {
+                if std::fs::remove_dir(dir).is_err() || dir == top.as_path() {
+                    break;
+                }
+            }
         }
     }
 }
@@ -247,6 +256,9 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("o");
         {
+            let nested = d.path().join("x/y/z");
+            drop(OutDir::open(&nested, "run", false).unwrap());
+            assert!(!d.path().join("x").exists());
             let a = OutDir::open(&p, "run", false).unwrap();
             let e = OutDir::open(&p, "run", false).unwrap_err().to_string();
             assert!(e.contains("another gfems is writing"), "{e}");

@@ -389,7 +389,7 @@ pub fn run(c: RunConfig) -> Result<()> {
     let s = &c.scenario;
     let [fl, al, fp, ap] = &c.profiles;
     eprintln!(
-        "gfems: {} ({}), limit {:?}: forecast {} + {}, actual {} + {}",
+        "gfems: {} ({}), limit {}: forecast {} + {}, actual {} + {}",
         s.name,
         s.config_label(),
         crate::cli::limit_name(c.limit),

@@ -42,6 +42,20 @@ fn plan_writes_the_documented_files() {
     assert!(v["solver"]["iterations"].as_u64().unwrap() > 0);
     let svg = std::fs::read_to_string(dir.path().join("plan.svg")).unwrap();
     assert!(svg.contains("SOC") && svg.contains("PUF"));
+    // Issue 15: no "-0" tick, the VUF limit line says its value, the axes their units.
+    assert!(
+        !svg.contains(">-0<") && !svg.contains(">-0.0<"),
+        "a -0 tick"
+    );
+    assert!(svg.contains(">VUF limit 3 %<"), "VUF limit label");
+    assert!(svg.contains(">power (kW)<") && svg.contains(">time of day (h)<"));
+    // The last line names the main output file.
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let last = stdout.lines().last().unwrap();
+    assert!(
+        last.starts_with(&format!("wrote {}", dir.path().join("plan.csv").display())),
+        "{last}"
+    );
 }
 
 #[test]

@@ -810,12 +810,12 @@ pub fn limit_charts(records: &[IntervalRecord], da: &DayAhead, sc: &Scenario) ->
     );
     v.y_from_zero = false;
     v.range(
-        ANSI_B_PU.0,
-        ANSI_B_PU.1,
-        "ANSI C84.1 range B 0.917-1.058 pu",
+        e.v_alarm_min_pu,
+        e.v_alarm_max_pu,
+        &format!("ANSI B {}-{} pu", e.v_alarm_min_pu, e.v_alarm_max_pu),
         "#dde8f3",
     );
-    v.range(ANSI_A_PU.0, ANSI_A_PU.1, "range A 0.95-1.05 pu", "#b9d3ea");
+    v.range(ANSI_A_PU.0, ANSI_A_PU.1, "ANSI A 0.95-1.05 pu", "#b9d3ea");
     v.series.push(Series::plain(
         "lowest node",
         PALETTE[1],
