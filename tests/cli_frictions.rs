@@ -3,17 +3,9 @@
 //! safety in `cli_output_safety.rs`. Each case here runs in well under a second.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn gfems() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{gfems, refused, simulate, stderr};
 
 fn readme() -> String {
     std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap()
@@ -71,18 +63,16 @@ fn readme_documents_every_scenario_key_and_the_profile_format() {
 #[test]
 fn paths_print_without_parent_components() {
     let d = tempfile::tempdir().unwrap();
-    let o = gfems()
-        .args([
-            "run",
-            "--actual-pv",
-            "scenarios/../profiles/no_such.csv",
-            "--out",
-        ])
-        .arg(d.path().join("o"))
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let e = stderr(&o);
+    let e = refused(
+        gfems()
+            .args([
+                "run",
+                "--actual-pv",
+                "scenarios/../profiles/no_such.csv",
+                "--out",
+            ])
+            .arg(d.path().join("o")),
+    );
     assert!(
         e.contains("actual_pv profile profiles/no_such.csv does not exist"),
         "{e}"
@@ -93,24 +83,8 @@ fn paths_print_without_parent_components() {
 #[test]
 fn record_every_step_is_accepted() {
     let d = tempfile::tempdir().unwrap();
-    let o = gfems()
-        .args([
-            "simulate",
-            "--scenario",
-            "scenarios/default.toml",
-            "--network",
-            "pcc",
-            "--control",
-            "srf",
-            "--duration",
-            "0.1",
-            "--step-at",
-            "0.05",
-            "--record-every-us",
-            "50",
-            "--out",
-        ])
-        .arg(d.path())
+    let o = simulate(d.path())
+        .args(["--record-every-us", "50"])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -162,15 +136,13 @@ fn empty_csv_says_what_a_profile_is() {
     let d = tempfile::tempdir().unwrap();
     let empty = d.path().join("empty.csv");
     std::fs::write(&empty, "").unwrap();
-    let o = gfems()
-        .args(["run", "--actual-load"])
-        .arg(&empty)
-        .arg("--out")
-        .arg(d.path().join("o"))
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let e = stderr(&o);
+    let e = refused(
+        gfems()
+            .args(["run", "--actual-load"])
+            .arg(&empty)
+            .arg("--out")
+            .arg(d.path().join("o")),
+    );
     assert!(
         e.contains(&format!(
             "{}: the file is empty; a profile is a CSV file with a header line `time,<value>`",

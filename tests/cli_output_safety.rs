@@ -4,17 +4,9 @@
 //! before any planning, so each test takes well under a second.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn gfems() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{gfems, refused, simulate, stderr};
 
 fn names(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
@@ -23,26 +15,6 @@ fn names(dir: &Path) -> Vec<String> {
         .collect();
     v.sort();
     v
-}
-
-fn simulate(out: &Path) -> Command {
-    let mut c = gfems();
-    c.args([
-        "simulate",
-        "--scenario",
-        "scenarios/default.toml",
-        "--network",
-        "pcc",
-        "--control",
-        "srf",
-        "--duration",
-        "0.1",
-        "--step-at",
-        "0.05",
-        "--out",
-    ])
-    .arg(out);
-    c
 }
 
 #[test]
@@ -142,9 +114,7 @@ fn out_that_is_a_file_is_named_as_such() {
         vec!["run"],
         vec!["simulate", "--scenario", "scenarios/default.toml"],
     ] {
-        let o = gfems().args(&cmd).arg("--out").arg(&f).output().unwrap();
-        assert_eq!(o.status.code(), Some(2), "{cmd:?}");
-        let e = stderr(&o);
+        let e = refused(gfems().args(&cmd).arg("--out").arg(&f));
         assert!(e.contains("is a file, not a folder"), "{e}");
         assert!(!e.contains("os error"), "{e}");
     }

@@ -284,13 +284,7 @@ impl Chart {
         }
         let _ = writeln!(o, "</g>");
         // Grid and ticks.
-        let xs = tick_step(x1 - x0);
-        let mut t = (x0 / xs).ceil() * xs;
-        while t <= x1 + 1e-9 * xs {
-            let x = sx(t);
-            let _ = writeln!(o, "<line x1=\"{x:.1}\" y1=\"{mt}\" x2=\"{x:.1}\" y2=\"{:.1}\" stroke=\"#e5e5e5\"/><text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>", mt + ph, mt + ph + 16.0, fmt_tick(t, xs));
-            t += xs;
-        }
+        x_grid(&mut o, (x0, x1), &sx, mt, ph);
         let ys = tick_step(y1 - y0);
         let mut t = (y0 / ys).ceil() * ys;
         while t <= y1 + 1e-9 * ys {
@@ -514,13 +508,7 @@ pub fn timeline(
         ml + pw / 2.0,
         esc(title)
     );
-    let xs = tick_step(x1 - x0);
-    let mut t = (x0 / xs).ceil() * xs;
-    while t <= x1 + 1e-9 * xs {
-        let x = sx(t);
-        let _ = writeln!(o, "<line x1=\"{x:.1}\" y1=\"{mt}\" x2=\"{x:.1}\" y2=\"{:.1}\" stroke=\"#e5e5e5\"/><text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>", mt + ph, mt + ph + 16.0, fmt_tick(t, xs));
-        t += xs;
-    }
+    x_grid(&mut o, (x0, x1), &sx, mt, ph);
     for (i, r) in rows.iter().enumerate() {
         let y = mt + row_h * i as f64;
         let _ = writeln!(
@@ -551,6 +539,17 @@ pub fn timeline(
         esc(x_label)
     );
     o
+}
+
+/// Vertical grid lines with their tick labels under the plot (top `mt`, height `ph`).
+fn x_grid(o: &mut String, (x0, x1): (f64, f64), sx: &dyn Fn(f64) -> f64, mt: f64, ph: f64) {
+    let xs = tick_step(x1 - x0);
+    let mut t = (x0 / xs).ceil() * xs;
+    while t <= x1 + 1e-9 * xs {
+        let x = sx(t);
+        let _ = writeln!(o, "<line x1=\"{x:.1}\" y1=\"{mt}\" x2=\"{x:.1}\" y2=\"{:.1}\" stroke=\"#e5e5e5\"/><text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>", mt + ph, mt + ph + 16.0, fmt_tick(t, xs));
+        t += xs;
+    }
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {

@@ -1224,9 +1224,9 @@ pub fn report_html(
             list.join("; ")
         );
     }
-    let _ = write!(
+    let _ = writeln!(
         o,
-        " Protection: {} UFLS trip(s), {} blackout(s), {} unplanned action(s) in all ({} events); unplanned shed {:.0} kWh, blackout {:.0} kWh, unplanned curtailment {:.0} kWh.</p>\n",
+        " Protection: {} UFLS trip(s), {} blackout(s), {} unplanned action(s) in all ({} events); unplanned shed {:.0} kWh, blackout {:.0} kWh, unplanned curtailment {:.0} kWh.</p>",
         s.ufls_trips, s.blackouts, unplanned, evs.len(), s.unplanned_shed_kwh, s.blackout_kwh, s.unplanned_curtail_kwh
     );
     o.push_str("<h3>Limits</h3>\n<table>\n<tr><th class=\"l\">limit</th><th>bound</th><th>worst</th><th class=\"l\">when</th><th class=\"l\">where</th><th>margin</th><th>steps beyond</th></tr>\n");

@@ -1,0 +1,47 @@
+//! Helpers shared by the end-to-end tests of issue 15 (`cli_frictions`,
+//! `cli_output_safety`).
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// The binary, run from the source tree.
+pub fn gfems() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+/// stderr as text.
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The shortest EMT run that writes every `gfems simulate` output (PCC plant, one
+/// scheme, 0.1 s: a few tens of milliseconds) into `out`.
+pub fn simulate(out: &Path) -> Command {
+    let mut c = gfems();
+    c.args([
+        "simulate",
+        "--scenario",
+        "scenarios/default.toml",
+        "--network",
+        "pcc",
+        "--control",
+        "srf",
+        "--duration",
+        "0.1",
+        "--step-at",
+        "0.05",
+        "--out",
+    ])
+    .arg(out);
+    c
+}
+
+/// Runs `c`, asserts exit code 2 (an error found before any work), returns stderr.
+pub fn refused(c: &mut Command) -> String {
+    let o = c.output().unwrap();
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    e
+}
