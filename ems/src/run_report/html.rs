@@ -316,6 +316,12 @@ fn cause(
                 d.predicted.v_max_pu
             };
             let place = format!("node {node}");
+            // The scheduler knew (its model predicted it) but does not plan node voltages.
+            let not_planned = if sc.ems.voltage_in_plan {
+                ""
+            } else {
+                " (node voltages are not in the plan: ems.voltage_in_plan = false)"
+            };
             let c = if low {
                 format!(
                     "far-end undervoltage at node {node}: {:.0} kW served, {shed:.0} kW shed, PV {:.0} kW{}; BESS voltage set point {:.3} pu, PCC {:.3}..{:.3} pu; the plan's model predicted {pred:.4} pu",
@@ -325,7 +331,7 @@ fn cause(
                     d.v_setpoint_pu,
                     st.v_pcc_pu.iter().copied().fold(f64::INFINITY, f64::min),
                     st.v_pcc_pu.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-                )
+                ) + not_planned
             } else {
                 format!(
                     "overvoltage at node {node}: PV {:.0} kW against {:.0} kW served{}; BESS voltage set point {:.3} pu; the plan's model predicted {pred:.4} pu",
@@ -333,7 +339,7 @@ fn cause(
                     st.served_kw,
                     vs_forecast(ap, fc.map(|f| f.1), "PV"),
                     d.v_setpoint_pu
-                )
+                ) + not_planned
             };
             (place, c)
         }
