@@ -216,3 +216,22 @@ fn toml_error_keeps_its_caret_snippet() {
     assert_eq!(caret.find('^'), Some(lines[src].len()), "{e}");
     assert!(e.contains("TOML parse error at line"), "{e}");
 }
+
+/// Every command's stdout ends quietly on a closed pipe (`gfems ... | head`), not only
+/// `powerflow`'s (`cli_powerflow.rs`): here `simulate`, whose report lines go through
+/// the same writer as `run`'s and `plan`'s.
+#[test]
+fn simulate_into_a_closed_pipe_does_not_panic() {
+    let d = tempfile::tempdir().unwrap();
+    let mut child = simulate(d.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let e = stderr(&o);
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(o.status.success(), "{e}");
+    assert!(d.path().join("waveforms.svg").is_file());
+}

@@ -116,7 +116,7 @@ fn default_scenario_writes_every_output() {
     let v = read(&dir.path().join("violations.csv"));
     assert_eq!(v.lines().count() as u64, total + 1);
     let html = read(&dir.path().join("report.html"));
-    assert!(html.contains("<svg") && html.contains("served, kWh") && !html.contains("src=\"http"));
+    assert!(html.contains("<svg") && html.contains("served (kWh)") && !html.contains("src=\"http"));
     assert!(read(&dir.path().join("fig6.svg")).contains("(c') PCC VUF"));
     // Atomic writes leave no partial files behind.
     for e in std::fs::read_dir(dir.path()).unwrap() {
