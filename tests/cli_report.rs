@@ -118,6 +118,16 @@ fn report_answers_the_operators_questions() {
     // What was done, why, limits: the figures are there, with their units and limits.
     let done = between(&html, "id=\"done\"", "id=\"why\"");
     assert!(done.contains(">shed (kW)<") && done.contains(">P (kW)<"));
+    // The shed layers' legend swatches (the only filled swatches here) differ in colour.
+    let fills: Vec<&str> = done
+        .split("height=\"10\" fill=\"")
+        .skip(1)
+        .map(|x| x.split('"').next().unwrap())
+        .collect();
+    let mut distinct = fills.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    assert!(!fills.is_empty() && distinct.len() == fills.len(), "{fills:?}");
     let why = between(&html, "id=\"why\"", "id=\"limits\"");
     assert!(why.contains(">real time: rating<") && why.contains("<title>"));
     let limits = between(&html, "id=\"limits\"", "id=\"fig6\"");

@@ -721,32 +721,48 @@ pub fn done_charts(records: &[IntervalRecord], da: &DayAhead, interval_s: f64) -
     );
     let n_groups = da.group_names.len();
     let by: Vec<Vec<f64>> = records.iter().map(|r| shed_by_group(r, da)).collect();
+    // The groups that shed most get a colour of their own (largest at the bottom); the
+    // rest share one grey layer, so that no two layers share a colour.
+    let energy: Vec<f64> = (0..n_groups)
+        .map(|g| by.iter().map(|v| v.get(g).copied().unwrap_or(0.0)).sum())
+        .collect();
+    let mut order: Vec<usize> = (0..n_groups).filter(|&g| energy[g] > 1e-6).collect();
+    order.sort_by(|&a, &b| energy[b].total_cmp(&energy[a]).then(a.cmp(&b)));
+    let own = PALETTE.len() - 1;
+    let mut layers: Vec<(String, &str, Vec<usize>)> = order
+        .iter()
+        .take(own)
+        .enumerate()
+        .map(|(k, &g)| (da.group_names[g].clone(), PALETTE[k], vec![g]))
+        .collect();
+    if order.len() > own {
+        let rest = order[own..].to_vec();
+        layers.push((format!("{} other groups", rest.len()), "#9a9a9a", rest));
+    }
+    let pts = |v: &[f64]| -> Vec<(f64, f64)> {
+        records
+            .iter()
+            .zip(v)
+            .flat_map(|(r, y)| {
+                let (a, b) = span(r, interval_s);
+                [(a, *y), (b, *y)]
+            })
+            .collect()
+    };
     let mut base = vec![0.0; records.len()];
-    for g in 0..n_groups {
+    for (label, color, groups) in layers {
         let top: Vec<f64> = base
             .iter()
             .zip(&by)
-            .map(|(b, v)| b + v.get(g).copied().unwrap_or(0.0))
+            .map(|(b, v)| {
+                b + groups
+                    .iter()
+                    .map(|&g| v.get(g).copied().unwrap_or(0.0))
+                    .sum::<f64>()
+            })
             .collect();
-        if top.iter().zip(&base).all(|(t, b)| t - b < 1e-6) {
-            continue;
-        }
-        let pts = |v: &[f64]| -> Vec<(f64, f64)> {
-            records
-                .iter()
-                .zip(v)
-                .flat_map(|(r, y)| {
-                    let (a, b) = span(r, interval_s);
-                    [(a, *y), (b, *y)]
-                })
-                .collect()
-        };
-        shed.series.push(Series::band(
-            &da.group_names[g],
-            PALETTE[g % PALETTE.len()],
-            pts(&top),
-            pts(&base),
-        ));
+        shed.series
+            .push(Series::band(&label, color, pts(&top), pts(&base)));
         base = top;
     }
     if shed.series.is_empty() {
