@@ -127,7 +127,10 @@ fn report_answers_the_operators_questions() {
     let mut distinct = fills.clone();
     distinct.sort_unstable();
     distinct.dedup();
-    assert!(!fills.is_empty() && distinct.len() == fills.len(), "{fills:?}");
+    assert!(
+        !fills.is_empty() && distinct.len() == fills.len(),
+        "{fills:?}"
+    );
     let why = between(&html, "id=\"why\"", "id=\"limits\"");
     assert!(why.contains(">real time: rating<") && why.contains("<title>"));
     let limits = between(&html, "id=\"limits\"", "id=\"fig6\"");

@@ -625,6 +625,28 @@ fn binding_rt(
             format!("plan ends at {:.2} % (bound {hi:.2} %)", d.plan_soc_end_pct),
         ));
     }
+    // No hard limit within the interval, yet the plan sheds or curtails: what it trades
+    // against is the energy at its horizon's end, a soft target at its price per kWh
+    // (the record's own) or, when the horizon reaches the window's end, the end SOC.
+    let shed: f64 = d.shed_kw.iter().sum();
+    if out.is_empty() && (shed > 0.5 || d.curtail_kw > 0.5) {
+        let what = match (d.soc_target_pct, d.soc_target_per_kwh) {
+            (Some(t), Some(price)) => {
+                format!("target {t:.1} % at the horizon's end, {price:.3} per kWh short")
+            }
+            _ => format!(
+                "the window's end SOC (at least {:.1} %)",
+                sc.ems.terminal_soc_pct.unwrap_or(lo).max(lo)
+            ),
+        };
+        out.push((
+            "SOC at horizon end",
+            format!(
+                "{what}; shed {shed:.0} kW, curtailed {:.0} kW",
+                d.curtail_kw
+            ),
+        ));
+    }
     if sc.ems.voltage_in_plan {
         if d.predicted.v_min_pu <= sc.ems.v_min_pu + 0.002 {
             out.push((
@@ -641,7 +663,15 @@ fn binding_rt(
     out
 }
 
-const RT_ROWS: [&str; 6] = ["rating", "PUF", "VUF", "SOC min", "SOC max", "node voltage"];
+const RT_ROWS: [&str; 7] = [
+    "rating",
+    "PUF",
+    "VUF",
+    "SOC min",
+    "SOC max",
+    "node voltage",
+    "SOC at horizon end",
+];
 
 fn da_row(c: ConstraintKind) -> Option<&'static str> {
     Some(match c {
@@ -1329,7 +1359,7 @@ pub fn report_html(
         "done-",
     ));
     // 3. Why.
-    o.push_str("<h2 id=\"why\">3. Why: the binding constraints</h2>\n<p><small>Real time: the constraint each interval's plan sits on, read off its set points against the limits in force (rating with its margin, PUF limit, predicted VUF, SOC bounds with their margins, node voltages when planned); the real-time records carry no multipliers. Day ahead: the solver's binding runs with their largest shadow price (objective cost per unit of the bound: kW, kWh or pu).</small></p>\n");
+    o.push_str("<h2 id=\"why\">3. Why: the binding constraints</h2>\n<p><small>Real time: the constraint each interval's plan sits on, read off its set points against the limits in force (rating with its margin, PUF limit, predicted VUF, SOC bounds with their margins, node voltages when planned; when none binds but the plan sheds or curtails, the energy it must hold at its horizon's end: the soft SOC target with its price per kWh, or the window's end SOC); the real-time records carry no multipliers. Day ahead: the solver's binding runs with their largest shadow price (objective cost per unit of the bound: kW, kWh or pu).</small></p>\n");
     let (tl, table) = why_svg(records, da, sc, s.interval_s);
     o.push_str(&tl);
     if !table.is_empty() {
