@@ -223,15 +223,6 @@ fn toml_error_keeps_its_caret_snippet() {
 #[test]
 fn simulate_into_a_closed_pipe_does_not_panic() {
     let d = tempfile::tempdir().unwrap();
-    let mut child = simulate(d.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    drop(child.stdout.take());
-    let o = child.wait_with_output().unwrap();
-    let e = stderr(&o);
-    assert!(!e.contains("panicked"), "{e}");
-    assert!(o.status.success(), "{e}");
+    common::into_closed_pipe(&mut simulate(d.path()));
     assert!(d.path().join("waveforms.svg").is_file());
 }

@@ -8,6 +8,8 @@ fn gfems() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gfems"))
 }
 
+mod common;
+
 fn feeder(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("scenarios/ieee123")
@@ -127,16 +129,5 @@ fn bench_powerflow_reports_json() {
 #[test]
 fn powerflow_into_a_closed_pipe_does_not_panic() {
     // `gfems powerflow ... | head -1`: the reader goes away before the report is written.
-    let mut child = gfems()
-        .arg("powerflow")
-        .arg(feeder("run_fixedtaps.dss"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    drop(child.stdout.take());
-    let o = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    assert!(o.status.success(), "{stderr}");
+    common::into_closed_pipe(gfems().arg("powerflow").arg(feeder("run_fixedtaps.dss")));
 }

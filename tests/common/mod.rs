@@ -1,5 +1,6 @@
 //! Helpers shared by the end-to-end tests of issue 15 (`cli_frictions`,
-//! `cli_output_safety`).
+//! `cli_output_safety`, `cli_powerflow`); each test crate uses some of them.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -44,4 +45,20 @@ pub fn refused(c: &mut Command) -> String {
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{e}");
     e
+}
+
+/// Runs `c` with its stdout closed before it writes (`gfems ... | head -1`: the reader
+/// went away) and asserts it ends with success and no panic.
+pub fn into_closed_pipe(c: &mut Command) -> Output {
+    let mut child = c
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let e = stderr(&o);
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(o.status.success(), "{e}");
+    o
 }
