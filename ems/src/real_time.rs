@@ -513,9 +513,17 @@ impl RealTime {
         // the first interval, or the plan says by how much it cannot be.)
         let b = &mut pr.bess;
         let soc0 = 100.0 * st.soc_kwh / b.e_kwh;
+        // Margins: the profiles' SOC dip and rise inside an interval, and the energy the
+        // plant coupling's tolerance leaves open over one interval (COUPLING_TOL of the
+        // phase rating on each phase).
         let v = &self.variation;
-        let lo = b.soc_min_pct + st.soc_margin_pct[0] + 100.0 * v.soc_dip_kwh / b.e_kwh;
-        let hi = b.soc_max_pct - st.soc_margin_pct[1] - 100.0 * v.soc_rise_kwh / b.e_kwh;
+        let coupling_kwh = COUPLING_TOL * da.bess.s_kva * da.dt_h();
+        let lo = b.soc_min_pct
+            + st.soc_margin_pct[0]
+            + 100.0 * (v.soc_dip_kwh + coupling_kwh / b.eta_discharge) / b.e_kwh;
+        let hi = b.soc_max_pct
+            - st.soc_margin_pct[1]
+            - 100.0 * (v.soc_rise_kwh + coupling_kwh * b.eta_charge) / b.e_kwh;
         if lo < hi {
             b.soc_min_pct = lo;
             b.soc_max_pct = hi;
