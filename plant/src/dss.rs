@@ -25,13 +25,16 @@
 //!   [`line_constants`]), `Reactor` (series, or shunt to ground), `Load` (models 1 to 8;
 //!   kW/kvar/kVA/pf, connected kVA with allocation factor, kWh with Cfactor),
 //!   `Capacitor`, `Transformer` (also from an `XfmrCode`), `RegControl`, `CapControl`,
-//!   `Generator` (models 1 and 2, as a load of negative power; PVSystem and Storage are
-//!   not read).
+//!   `Generator` (models 1 to 5 and 7, as a load of negative power), `PVSystem` and
+//!   `Storage` in their snapshot forms (irradiance, Pmpp, efficiency and
+//!   power-temperature `XYcurve`s, cut-out, pf/kvar with their limits and priorities,
+//!   charging/discharging/idling), `LoadShape` (kept in the network with the elements
+//!   that name it in `daily=`/`yearly=`/`duty=`, values in line or from
+//!   `mult=(file=...)`; `UseActual=yes` sets a load's kW and kvar as OpenDSS does).
 //!   `Fuse`, `Recloser` and `Relay` are read and reported, not acting; `CNData` and
 //!   `TSData` are read (a line using them is refused); `EnergyMeter`, `Monitor`,
-//!   `LoadShape`, `GrowthShape`, `TCC_Curve`, `Spectrum`, `XYcurve`, `TShape` and
-//!   `PriceShape` are accepted and ignored with a warning (no effect on a snapshot power
-//!   flow).
+//!   `GrowthShape`, `TCC_Curve`, `Spectrum`, `TShape` and `PriceShape` are accepted and
+//!   ignored with a warning (no effect on a snapshot power flow).
 //! - **More commands**: `BatchEdit <class>.<pattern>` (a small regular expression on
 //!   names), `ClearAll`, `Set EarthModel`, `Set MinIterations` (read, reported).
 //!
@@ -63,6 +66,7 @@
 //! assert!((net.loads[0].q_var - 100e3 * (1.0f64 / 0.95 / 0.95 - 1.0).sqrt()).abs() < 1e-6);
 //! ```
 
+mod der;
 mod elements;
 mod geometry;
 mod lex;

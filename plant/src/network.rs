@@ -120,6 +120,30 @@ pub enum LoadModel {
     /// Model 8 (ZIPV): fractions of P as constant Z, I, P (`[0..3]`), of Q as constant Z,
     /// I, Q (`[3..6]`), and the drop-out voltage, pu (`[6]`, 0: none).
     Zipv([f64; 7]),
+    /// A current-limited source (OpenDSS's Generator model 7, and PVSystem with
+    /// `LimitCurrent=yes`): constant P and Q down to `vminpu`; below it the current keeps
+    /// the magnitude it has at `vminpu` and its angle to the voltage. No `vmaxpu` region.
+    /// `flip_q`: Generator model 7 reverses the sign of Q in the limited region, as
+    /// OpenDSS 0.14.5 does (measured there: 500 kW + 100 kvar delivers
+    /// 460.6 kW - 92.1 kvar at 0.921 pu with `vminpu=1`).
+    LimitedCurrent {
+        /// Generator model 7's sign of Q below `vminpu`.
+        flip_q: bool,
+    },
+    /// Generator model 3: constant P and constant voltage magnitude, the reactive power
+    /// moved each iteration to bring the branch-voltage average to `vpu` (of the branch
+    /// base) within `[qmin_var, qmax_var]` (totals over the phases, delivered; OpenDSS's
+    /// `Minkvar`/`Maxkvar`). The power is always `conj(S/V)` (no `vminpu`/`vmaxpu`
+    /// regions), and `q_var` of the load holds the present reactive power (negative =
+    /// delivered).
+    GeneratorPv {
+        /// Voltage set point, pu of the branch base.
+        vpu: f64,
+        /// Most reactive power delivered, var (total).
+        qmax_var: f64,
+        /// Least reactive power delivered, var (total).
+        qmin_var: f64,
+    },
 }
 
 impl LoadModel {
@@ -537,6 +561,11 @@ pub struct Network {
     pub bus_kv_base: HashMap<String, f64>,
     /// Bus coordinates, if a `BusCoords` file was read: (x, y) in the file's units.
     pub bus_coords: HashMap<String, (f64, f64)>,
+    /// Load shapes (`LoadShape`), in order of definition.
+    pub load_shapes: Vec<LoadShape>,
+    /// The shapes each load, generator, PVSystem and storage element refers to, by its
+    /// name in [`Network::loads`].
+    pub load_shape_refs: HashMap<String, LoadShapeRefs>,
     /// True when the script asked for `CalcVoltageBases`.
     pub calc_voltage_bases: bool,
     /// Number of `Solve` commands the script gave.
@@ -560,9 +589,23 @@ impl Network {
             inverters: Vec::new(),
             bus_kv_base: HashMap::new(),
             bus_coords: HashMap::new(),
+            load_shapes: Vec::new(),
+            load_shape_refs: HashMap::new(),
             calc_voltage_bases: false,
             solve_requests: 0,
         }
+    }
+
+    /// The load shape called `name` (lower case), if any.
+    pub fn load_shape(&self, name: &str) -> Option<&LoadShape> {
+        self.load_shapes.iter().find(|s| s.name == name)
+    }
+
+    /// The shapes (`daily=`, `yearly=`, `duty=`) of the element called `load` in
+    /// [`Network::loads`] (`671`, `generator.g1`, `pvsystem.pv1`, `storage.b1`), if it
+    /// names any.
+    pub fn shapes_of(&self, load: &str) -> Option<&LoadShapeRefs> {
+        self.load_shape_refs.get(load)
     }
 
     /// The transformer called `name` (lower case), if any.
@@ -620,4 +663,119 @@ impl Network {
             .filter(|l| l.enabled)
             .fold((0.0, 0.0), |(p, q), l| (p + l.p_w, q + l.q_var))
     }
+}
+
+/// A load shape (OpenDSS `LoadShape`): multipliers of P (and optionally Q) over time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadShape {
+    /// Name, lower case.
+    pub name: String,
+    /// Fixed interval between points, hours; `None` when the points carry their own
+    /// times ([`LoadShape::hours`]).
+    pub interval_h: Option<f64>,
+    /// Times of the points, hours (only when `interval_h` is `None`).
+    pub hours: Vec<f64>,
+    /// P multipliers (or actual kW with `use_actual`).
+    pub p_mult: Vec<f64>,
+    /// Q multipliers (or actual kvar), if given.
+    pub q_mult: Option<Vec<f64>>,
+    /// `UseActual=yes`: the values are kW and kvar, not multipliers.
+    pub use_actual: bool,
+}
+
+impl LoadShape {
+    /// OpenDSS's `GetMultAtHour`: the P and Q values at `hour` (h). One point: that
+    /// point. With a fixed interval: point `i = round(hour / interval)` (1-based),
+    /// wrapped as OpenDSS wraps it (`i mod n`, and `0` is the last point, so hour 0 gives
+    /// the last point). With explicit hours: `hour` wrapped past the last hour, the point
+    /// within 1e-5 h of it, or the linear interpolation between the points around it.
+    /// Without Q values Q follows P, or is 0 with `use_actual`.
+    pub fn mult_at_hour(&self, hour: f64) -> (f64, f64) {
+        let n = self.p_mult.len();
+        if n == 0 {
+            return (1.0, 1.0);
+        }
+        let q_of = |k: usize| match &self.q_mult {
+            Some(q) => q.get(k).copied().unwrap_or(0.0),
+            None if self.use_actual => 0.0,
+            None => self.p_mult[k],
+        };
+        let at = |k: usize| (self.p_mult[k], q_of(k));
+        if n == 1 {
+            return at(0);
+        }
+        if let Some(dt) = self.interval_h.filter(|&d| d > 0.0) {
+            let r = (hour / dt).round();
+            let mut i = if r.is_finite() && r.abs() < 9.0e15 {
+                r as i64
+            } else {
+                0
+            };
+            if i > n as i64 {
+                i %= n as i64;
+            }
+            if i <= 0 {
+                i = n as i64;
+            }
+            return at(i as usize - 1);
+        }
+        let h = &self.hours;
+        if h.len() != n {
+            return at(0);
+        }
+        let last = h[n - 1];
+        let mut t = hour;
+        if t > last && last > 0.0 {
+            t -= (t / last).trunc() * last;
+        }
+        for k in 0..n {
+            if (h[k] - t).abs() < 1e-5 {
+                return at(k);
+            }
+            if h[k] > t {
+                if k == 0 {
+                    return at(0);
+                }
+                let f = (t - h[k - 1]) / (h[k] - h[k - 1]);
+                let (p0, q0) = at(k - 1);
+                let (p1, q1) = at(k);
+                return (p0 + f * (p1 - p0), q0 + f * (q1 - q0));
+            }
+        }
+        at(n - 2)
+    }
+
+    /// The P value of largest magnitude and the Q value at the same point (0 without Q
+    /// values): OpenDSS's `MaxP` and `MaxQ`, the kW and kvar a load takes when it is
+    /// given a shape with `UseActual=yes`.
+    pub fn max_p_and_q(&self) -> (f64, f64) {
+        let mut best: Option<(usize, f64)> = None;
+        for (k, &p) in self.p_mult.iter().enumerate() {
+            if best.is_none_or(|(_, b)| p.abs() > b.abs()) {
+                best = Some((k, p));
+            }
+        }
+        match best {
+            None => (0.0, 0.0),
+            Some((k, p)) => (
+                p,
+                self.q_mult
+                    .as_ref()
+                    .and_then(|q| q.get(k))
+                    .copied()
+                    .unwrap_or(0.0),
+            ),
+        }
+    }
+}
+
+/// The load shapes one element refers to (names, lower case).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LoadShapeRefs {
+    /// `daily=`.
+    pub daily: Option<String>,
+    /// `yearly=`.
+    pub yearly: Option<String>,
+    /// `duty=`.
+    pub duty: Option<String>,
 }

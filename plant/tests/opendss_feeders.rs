@@ -570,12 +570,12 @@ fn generator_delivers_constant_power() {
     let load = 1e6 - 600e3;
     assert!(source.re > load && source.re < load * 1.01, "{source}");
     let e = plant::dss::read_str(
-        &text("New Generator.g bus1=b model=3"),
+        &text("New Generator.g bus1=b model=6"),
         Path::new("gen.dss"),
     )
     .unwrap_err()
     .to_string();
-    assert!(e.contains("Generator.g") && e.contains("model 3"), "{e}");
+    assert!(e.contains("Generator.g") && e.contains("model 6"), "{e}");
 }
 
 /// RegControl remote sensing (`bus=`): sensing the regulator's own output node without

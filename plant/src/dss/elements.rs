@@ -8,6 +8,10 @@
 //! values, source impedances from short-circuit levels) are computed in `finish`, at the
 //! end of the script.
 
+use super::der::{
+    PvSt, ShapeSt, StorageSt, XyCurveSt, LOADSHAPE_PROPS, PVSYSTEM_PROPS, STORAGE_PROPS,
+    XYCURVE_PROPS,
+};
 use super::geometry::{
     spacing_conductors, GeometrySt, LineConductors, SpacingSt, WireSi, WireSt, GEOMETRY_PROPS,
     SPACING_PROPS, WIREDATA_PROPS,
@@ -16,8 +20,8 @@ use super::lex::{self, BusSpec, Token, Units};
 use super::line_constants::{kron_eliminate, line_impedances, EarthModel};
 use crate::linalg::RMat;
 use crate::network::{
-    CapControl, CapControlKind, Capacitor, Connection, Line, Load, LoadModel, MonitoredPhase,
-    RegControl, Transformer, Vsource, Winding,
+    CapControl, CapControlKind, Capacitor, Connection, Line, Load, LoadModel, LoadShapeRefs,
+    MonitoredPhase, RegControl, Transformer, Vsource, Winding,
 };
 use num_complex::Complex64;
 use std::f64::consts::PI;
@@ -40,7 +44,7 @@ pub(crate) enum PropErr {
     Unsupported(String),
 }
 
-type PResult = Result<(), PropErr>;
+pub(crate) type PResult = Result<(), PropErr>;
 
 fn f(t: &Token) -> Result<f64, PropErr> {
     lex::scalar(&t.value, t.grouped).map_err(PropErr::Bad)
@@ -128,6 +132,14 @@ pub(crate) enum Class {
     LineGeometry,
     /// `LineSpacing`.
     LineSpacing,
+    /// `PVSystem` (snapshot: a constant-power or current-limited source).
+    PvSystem,
+    /// `Storage` (snapshot: a constant-power source or sink by its state).
+    Storage,
+    /// `XYcurve` (PVSystem efficiency and power-temperature curves).
+    XyCurve,
+    /// `LoadShape`: kept in the network for time series; `UseActual` acts in snapshot.
+    LoadShape,
     /// A class accepted and ignored (no effect on a snapshot): its display name.
     Ignored(&'static str),
 }
@@ -135,11 +147,9 @@ pub(crate) enum Class {
 const IGNORED: &[(&str, &str)] = &[
     ("energymeter", "EnergyMeter"),
     ("monitor", "Monitor"),
-    ("loadshape", "LoadShape"),
     ("growthshape", "GrowthShape"),
     ("tcc_curve", "TCC_Curve"),
     ("spectrum", "Spectrum"),
-    ("xycurve", "XYcurve"),
     ("tshape", "TShape"),
     ("priceshape", "PriceShape"),
     ("cndata", "CNData"),
@@ -598,6 +608,10 @@ impl Class {
             "reactor" => Class::Reactor,
             "linegeometry" => Class::LineGeometry,
             "linespacing" => Class::LineSpacing,
+            "pvsystem" => Class::PvSystem,
+            "storage" => Class::Storage,
+            "xycurve" => Class::XyCurve,
+            "loadshape" => Class::LoadShape,
             _ => {
                 return IGNORED
                     .iter()
@@ -624,6 +638,10 @@ impl Class {
             Class::Reactor => "Reactor",
             Class::LineGeometry => "LineGeometry",
             Class::LineSpacing => "LineSpacing",
+            Class::PvSystem => "PVSystem",
+            Class::Storage => "Storage",
+            Class::XyCurve => "XYcurve",
+            Class::LoadShape => "LoadShape",
             Class::Ignored(n) => n,
         }
     }
@@ -645,6 +663,10 @@ impl Class {
             Class::Reactor => REACTOR_PROPS,
             Class::LineGeometry => GEOMETRY_PROPS,
             Class::LineSpacing => SPACING_PROPS,
+            Class::PvSystem => PVSYSTEM_PROPS,
+            Class::Storage => STORAGE_PROPS,
+            Class::XyCurve => XYCURVE_PROPS,
+            Class::LoadShape => LOADSHAPE_PROPS,
             Class::Ignored(_) => &[],
         }
     }
@@ -661,11 +683,11 @@ impl Class {
                 | Class::LineSpacing
                 | Class::Ignored("CNData")
                 | Class::Ignored("TSData")
-                | Class::Ignored("LoadShape")
+                | Class::LoadShape
+                | Class::XyCurve
                 | Class::Ignored("GrowthShape")
                 | Class::Ignored("TCC_Curve")
                 | Class::Ignored("Spectrum")
-                | Class::Ignored("XYcurve")
                 | Class::Ignored("TShape")
                 | Class::Ignored("PriceShape")
         )
@@ -1351,10 +1373,20 @@ impl ReactorSt {
     }
 }
 
-/// A generator in its snapshot forms: model 1, constant P and Q (kvar given, or from
-/// pf), and model 2, constant impedance. It enters the network as a load of negative
-/// power named `generator.<name>` ([`LoadModel::GeneratorPq`] for model 1, with
-/// OpenDSS's generator `vminpu`/`vmaxpu` defaults 0.9 and 1.1).
+/// A generator in its snapshot forms, as OpenDSS 0.14.5 computes them (each checked there
+/// with dss-python). It enters the network as a load of negative power named
+/// `generator.<name>`, with OpenDSS's generator `vminpu`/`vmaxpu` defaults 0.9 and 1.1:
+///
+/// - model 1 constant P and Q ([`LoadModel::GeneratorPq`]), 2 constant impedance;
+/// - model 3 constant P and |V| (`Vpu`) with Q within `[Minkvar, Maxkvar]`
+///   ([`LoadModel::GeneratorPv`]);
+/// - model 4 constant P with fixed Q, 5 constant P with Q as a fixed reactance (load
+///   models 6 and 7 without their `vlowpu` region);
+/// - model 7 current-limited constant P and Q ([`LoadModel::LimitedCurrent`]).
+///
+/// Q is held as a power factor, as OpenDSS holds it: `kvar=` sets
+/// `pf = kW / hypot(kW, kvar)` with the sign of kvar, and a later `kW=` keeps that pf.
+/// `kW=`, `pf=` and `kvar=` also reset `Maxkvar = 2 kvar` and `Minkvar = -Maxkvar`.
 #[derive(Debug, Clone)]
 pub(crate) struct GenSt {
     bus1: Option<BusSpec>,
@@ -1363,38 +1395,65 @@ pub(crate) struct GenSt {
     kv: f64,
     kw: f64,
     pf: f64,
-    kvar: f64,
-    kvar_given: bool,
+    /// kvar given with kW = 0 (no power factor to hold it).
+    kvar_alone: Option<f64>,
     model: u8,
     vminpu: f64,
     vmaxpu: f64,
+    vpu: f64,
+    kvar_max: f64,
+    kvar_min: f64,
     enabled: bool,
+    pub(crate) shapes: LoadShapeRefs,
 }
 
 impl GenSt {
     fn new() -> Self {
-        Self {
+        let mut g = Self {
             bus1: None,
             phases: 3,
             conn: Connection::Wye,
             kv: 12.47,
             kw: 1000.0,
             pf: 0.88,
-            kvar: 0.0,
-            kvar_given: false,
+            kvar_alone: None,
             model: 1,
             vminpu: 0.9,
             vmaxpu: 1.1,
+            vpu: 1.0,
+            kvar_max: 0.0,
+            kvar_min: 0.0,
             enabled: true,
-        }
+            shapes: LoadShapeRefs::default(),
+        };
+        g.sync_kvar_limits();
+        g
     }
 
-    fn apply(&mut self, prop: &str, t: &Token) -> PResult {
+    /// Present kvar (delivered).
+    fn kvar(&self) -> f64 {
+        self.kvar_alone
+            .unwrap_or_else(|| LoadSt::kvar_of(self.kw, self.pf))
+    }
+
+    /// OpenDSS's `SyncUpPowerQuantities`: `Maxkvar = 2 kvar` (signed), `Minkvar = -Maxkvar`.
+    fn sync_kvar_limits(&mut self) {
+        self.kvar_max = 2.0 * self.kvar();
+        self.kvar_min = -self.kvar_max;
+    }
+
+    fn apply(&mut self, prop: &str, t: &Token, warns: &mut Vec<String>) -> PResult {
         match prop {
             "phases" => self.phases = count(t, 1, MAX_PHASES)?,
             "bus1" => self.bus1 = Some(busv(t)?),
             "kv" => self.kv = positive(t)?,
-            "kw" => self.kw = f(t)?,
+            "kw" => {
+                self.kw = f(t)?;
+                if self.kw != 0.0 {
+                    self.kvar_alone = None;
+                }
+                self.sync_kvar_limits();
+            }
             "pf" => {
                 let v = f(t)?;
                 if v == 0.0 || v.abs() > 1.0 {
@@ -1403,41 +1462,59 @@ impl GenSt {
                     ));
                 }
                 self.pf = v;
-                self.kvar_given = false;
+                self.kvar_alone = None;
+                self.sync_kvar_limits();
             }
             "kvar" => {
-                self.kvar = f(t)?;
-                self.kvar_given = true;
+                let q = f(t)?;
+                let s = self.kw.hypot(q);
+                if self.kw == 0.0 {
+                    self.kvar_alone = Some(q);
+                } else {
+                    self.kvar_alone = None;
+                    self.pf = if s > 0.0 { self.kw.abs() / s } else { 1.0 };
+                    if q < 0.0 {
+                        self.pf = -self.pf;
+                    }
+                }
+                self.sync_kvar_limits();
             }
             "model" => {
                 self.model = match lex::int(&t.value).map_err(PropErr::Bad)? {
-                    1 => 1,
-                    2 => 2,
-                    m @ 3..=7 => {
-                        return Err(PropErr::Unsupported(format!(
-                            "generator model {m} (supported: 1 constant PQ, 2 constant Z)"
-                        )))
+                    m @ (1..=5 | 7) => m as u8,
+                    6 => {
+                        return Err(PropErr::Unsupported(
+                            "generator model 6 (a user-written model)".into(),
+                        ))
                     }
                     _ => return Err(PropErr::Bad("generator models are 1 to 7".into())),
                 }
             }
             "vminpu" => self.vminpu = f(t)?,
             "vmaxpu" => self.vmaxpu = f(t)?,
+            "vpu" => self.vpu = positive(t)?,
+            "maxkvar" => self.kvar_max = f(t)?,
+            "minkvar" => self.kvar_min = f(t)?,
             "conn" => self.conn = conn(t)?,
-            "status" | "dispmode" | "forceon" | "usermodel" | "shaftmodel" | "dynamiceq" => {
+            "status" | "dispmode" | "forceon" | "usermodel" | "shaftmodel" | "dynamiceq"
+            | "balanced" => {
                 let v = t.value.trim().to_ascii_lowercase();
                 let harmless = match prop {
                     "status" => v.starts_with('v'),
                     "dispmode" => v.starts_with('d'),
-                    "forceon" => !lex::boolean(&v).unwrap_or(true),
+                    "forceon" | "balanced" => !lex::boolean(&v).unwrap_or(true),
                     _ => v.is_empty(),
                 };
                 if !harmless {
                     return Err(PropErr::Unsupported(format!("generator `{prop}={v}`")));
                 }
             }
+            "usefuel" if lex::boolean(&t.value).unwrap_or(false) => {
+                warns.push("UseFuel=yes has no effect on a snapshot; ignored".into());
+            }
             "enabled" => self.enabled = flag(t)?,
-            // Shapes, ratings, machine and fuel data: no effect on a snapshot.
+            // Shapes (recorded by the reader), ratings, machine and fuel data: no effect
+            // on a snapshot.
             _ => {}
         }
         Ok(())
@@ -1454,11 +1531,7 @@ impl GenSt {
         if extra {
             warns.push("more nodes than conductors in bus1; extra nodes ignored".into());
         }
-        let kvar = if self.kvar_given {
-            self.kvar
-        } else {
-            LoadSt::kvar_of(self.kw, self.pf)
-        };
+        let kvar = self.kvar();
         if !(self.kw.is_finite() && kvar.is_finite()) {
             return Err("kW/kvar are not finite".into());
         }
@@ -1470,10 +1543,17 @@ impl GenSt {
             kv: self.kv,
             p_w: -self.kw * 1e3,
             q_var: -kvar * 1e3,
-            model: if self.model == 1 {
-                LoadModel::GeneratorPq
-            } else {
-                LoadModel::ConstantZ
+            model: match self.model {
+                1 => LoadModel::GeneratorPq,
+                2 => LoadModel::ConstantZ,
+                3 => LoadModel::GeneratorPv {
+                    vpu: self.vpu,
+                    qmax_var: self.kvar_max * 1e3,
+                    qmin_var: self.kvar_min * 1e3,
+                },
+                4 => LoadModel::FixedQ,
+                5 => LoadModel::FixedQz,
+                _ => LoadModel::LimitedCurrent { flip_q: true },
             },
             vminpu: self.vminpu,
             vmaxpu: self.vmaxpu,
@@ -1523,6 +1603,7 @@ pub(crate) struct LoadSt {
     rneut: f64,
     pub(crate) fixed: bool,
     enabled: bool,
+    pub(crate) shapes: LoadShapeRefs,
 }
 
 impl LoadSt {
@@ -1552,9 +1633,24 @@ impl LoadSt {
             rneut: -1.0,
             fixed: false,
             enabled: true,
+            shapes: LoadShapeRefs::default(),
         };
         s.end_edit();
         s
+    }
+
+    /// OpenDSS's `SetkWkvar`, called when the load is given a shape with `UseActual=yes`:
+    /// kW is the shape's peak; kvar the shape's Q at that point when the load is specified
+    /// by kW and kvar, else it follows the load's power factor (both measured in
+    /// OpenDSS 0.14.5: `kw=100 kvar=10 yearly=s` gives 80 kW, 20 kvar for
+    /// `mult=[50 80 20] qmult=[10 20 30]`; `kw=100 pf=0.8` gives 80 kW, 60 kvar).
+    pub(crate) fn set_from_shape(&mut self, p_kw: f64, q_kvar: f64) {
+        self.kw = p_kw;
+        if self.spec == LoadSpec::KwKvar {
+            self.kvar = q_kvar;
+        } else {
+            self.spec = LoadSpec::KwPf;
+        }
     }
 
     fn kvar_of(kw: f64, pf: f64) -> f64 {
@@ -2783,6 +2879,10 @@ pub(crate) enum State {
     Reactor(Box<ReactorSt>),
     Geometry(Box<GeometrySt>),
     Spacing(Box<SpacingSt>),
+    Pv(Box<PvSt>),
+    Storage(Box<StorageSt>),
+    XyCurve(Box<XyCurveSt>),
+    Shape(Box<ShapeSt>),
     /// An element of an ignored class.
     Ignored,
     /// Placeholder while the element is being edited.
@@ -2807,6 +2907,10 @@ impl State {
             Class::Reactor => State::Reactor(Box::new(ReactorSt::new(base_freq))),
             Class::LineGeometry => State::Geometry(Box::new(GeometrySt::new())),
             Class::LineSpacing => State::Spacing(Box::new(SpacingSt::new())),
+            Class::PvSystem => State::Pv(Box::new(PvSt::new())),
+            Class::Storage => State::Storage(Box::new(StorageSt::new())),
+            Class::XyCurve => State::XyCurve(Box::new(XyCurveSt::new())),
+            Class::LoadShape => State::Shape(Box::new(ShapeSt::new())),
             Class::Ignored(_) => State::Ignored,
         }
     }
@@ -2822,12 +2926,16 @@ impl State {
             State::Transformer(s) => s.apply(prop, t, warns),
             State::RegControl(s) => s.apply(prop, t, warns),
             State::CapControl(s) => s.apply(prop, t),
-            State::Generator(s) => s.apply(prop, t),
+            State::Generator(s) => s.apply(prop, t, warns),
             State::Vsource(s) => s.apply(prop, t),
             State::Wire(s) => s.apply(prop, t),
             State::Reactor(s) => s.apply(prop, t),
             State::Geometry(s) => s.apply(prop, t),
             State::Spacing(s) => s.apply(prop, t),
+            State::Pv(s) => s.apply(prop, t),
+            State::Storage(s) => s.apply(prop, t),
+            State::XyCurve(s) => s.apply(prop, t),
+            State::Shape(s) => s.apply(prop, t),
             State::Ignored | State::Taken => Ok(()),
         }
     }
@@ -2853,7 +2961,11 @@ impl State {
             State::Generator(s) => s.enabled = on,
             State::Vsource(s) => s.enabled = on,
             State::Reactor(s) => s.enabled = on,
+            State::Pv(s) => s.set_enabled(on),
+            State::Storage(s) => s.set_enabled(on),
             State::LineCode(_)
+            | State::XyCurve(_)
+            | State::Shape(_)
             | State::Wire(_)
             | State::Geometry(_)
             | State::Spacing(_)
@@ -2886,6 +2998,8 @@ pub(crate) fn finish(
         State::Vsource(s) => s.finish(name).map(Finished::Vsource),
         State::Reactor(s) => s.finish(name, warns).map(Finished::Line),
         State::Generator(s) => s.finish(name, warns).map(Finished::Load),
+        State::Pv(s) => s.finish(name, warns).map(Finished::Load),
+        State::Storage(s) => s.finish(name, warns).map(Finished::Load),
         _ => return None,
     })
 }

@@ -7,7 +7,7 @@ use super::geometry;
 use super::lex::{self, Token};
 use super::line_constants::EarthModel;
 use super::{DssError, DssScript, DssWarning};
-use crate::network::{ControlMode, Network, Options};
+use crate::network::{ControlMode, LoadShapeRefs, Network, Options};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -700,6 +700,49 @@ impl Reader {
                         x.fetch_code(&found);
                     }
                 }
+                "daily" | "yearly" | "duty"
+                    if matches!(
+                        class,
+                        Class::Load | Class::Generator | Class::PvSystem | Class::Storage
+                    ) =>
+                {
+                    self.shape_ref(state, prop, &lower(&tok.value), &mut warns);
+                }
+                "effcurve" | "p-tcurve" if class == Class::PvSystem => {
+                    let name = lower(&tok.value);
+                    let curve = if name.is_empty() {
+                        None
+                    } else {
+                        match self.object_state(Class::XyCurve, &name, loc)? {
+                            State::XyCurve(c) => Some(
+                                c.points()
+                                    .map_err(|r| bad(format!("XYcurve.{name}: {r}")))?,
+                            ),
+                            _ => return Err(bad("not an XYcurve".into())),
+                        }
+                    };
+                    if let State::Pv(pv) = state {
+                        pv.set_curve(prop == "effcurve", curve);
+                    }
+                }
+                "mult" | "pmult" | "qmult" | "hour" if class == Class::LoadShape => {
+                    let v = self.shape_values(tok, loc, &element, prop)?;
+                    if let State::Shape(sh) = state {
+                        match prop {
+                            "qmult" => sh.q = Some(v),
+                            "hour" => sh.hours = v,
+                            _ => sh.p = v,
+                        }
+                    }
+                }
+                "csvfile" | "sngfile" | "dblfile" | "pqcsvfile" if class == Class::LoadShape => {
+                    return Err(DssError::Unsupported {
+                        file: loc.file.clone(),
+                        line: loc.line,
+                        element: element.clone(),
+                        what: format!("LoadShape `{prop}` (use mult=(file=...))"),
+                    });
+                }
                 "linecode" if class == Class::Line => {
                     let code = lower(&tok.value);
                     if code.is_empty() {
@@ -747,6 +790,107 @@ impl Reader {
             }
         }
         Ok(())
+    }
+
+    /// `daily=`, `yearly=`, `duty=` of a load, generator, PVSystem or storage element: the
+    /// name is kept with the element; a load given a shape with `UseActual=yes` takes the
+    /// shape's peak kW (and kvar) now, as OpenDSS does when the property is set.
+    fn shape_ref(&self, state: &mut State, prop: &str, name: &str, warns: &mut Vec<String>) {
+        let refs = match state {
+            State::Load(l) => &mut l.shapes,
+            State::Generator(g) => &mut g.shapes,
+            State::Pv(p) => p.shapes_mut(),
+            State::Storage(s) => s.shapes_mut(),
+            _ => return,
+        };
+        let slot = match prop {
+            "daily" => &mut refs.daily,
+            "yearly" => &mut refs.yearly,
+            _ => &mut refs.duty,
+        };
+        if name.is_empty() {
+            *slot = None;
+            return;
+        }
+        *slot = Some(name.to_string());
+        match self.index.get(&(Class::LoadShape, name.to_string())) {
+            None => warns.push(format!("{prop} load shape `{name}` is not defined")),
+            Some(&i) => {
+                if let (State::Shape(sh), State::Load(l)) = (&self.elems[i].state, state) {
+                    if sh.use_actual() {
+                        let (p, q) = sh.max_p_and_q(name);
+                        l.set_from_shape(p, q);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The values of a load shape's `mult`, `qmult` or `hour`: an array, or
+    /// `(file=name)` (one value a line, the first on the line), `(sngfile=name)` or
+    /// `(dblfile=name)` (32- or 64-bit little-endian floats).
+    fn shape_values(
+        &mut self,
+        tok: &Token,
+        loc: &Loc,
+        element: &str,
+        prop: &'static str,
+    ) -> Result<Vec<f64>, DssError> {
+        let bad = |reason: String| bad_value(loc, element, prop, tok, reason);
+        let v = tok.value.trim();
+        let lv = v.to_ascii_lowercase();
+        let kind = ["file", "sngfile", "dblfile"].into_iter().find_map(|k| {
+            let rest = lv.strip_prefix(k)?.trim_start();
+            rest.starts_with('=').then_some(k)
+        });
+        let Some(kind) = kind else {
+            return lex::nums(v).map_err(bad);
+        };
+        let eq = v.find('=').unwrap_or(0);
+        let fname = v[eq + 1..].trim().trim_matches(|c| c == '"' || c == '\'');
+        let path = self.resolve(fname, loc)?;
+        let io = |e: std::io::Error| DssError::File {
+            file: loc.file.clone(),
+            line: loc.line,
+            path: path.clone(),
+            reason: e.to_string(),
+        };
+        let bytes = std::fs::read(&path).map_err(io)?;
+        let width = match kind {
+            "sngfile" => 4,
+            "dblfile" => 8,
+            _ => 0,
+        };
+        if width > 0 {
+            if bytes.len() % width != 0 {
+                return Err(bad(format!(
+                    "{}: {} bytes is not a whole number of {width}-byte values",
+                    path.display(),
+                    bytes.len()
+                )));
+            }
+            return Ok(bytes
+                .chunks_exact(width)
+                .map(|c| match c.try_into() {
+                    Ok(b4) if width == 4 => f32::from_le_bytes(b4) as f64,
+                    _ => f64::from_le_bytes(c.try_into().unwrap_or([0; 8])),
+                })
+                .collect());
+        }
+        let text = String::from_utf8_lossy(&bytes);
+        let mut out = Vec::new();
+        for (k, line) in text.lines().enumerate() {
+            let Some(first) = line
+                .split(|c: char| c.is_whitespace() || c == ',')
+                .find(|w| !w.is_empty())
+            else {
+                continue;
+            };
+            let x = lex::num(first)
+                .map_err(|r| bad(format!("{} line {}: `{first}`: {r}", path.display(), k + 1)))?;
+            out.push(x);
+        }
+        Ok(out)
     }
 
     /// The state of the general object `class.name` (lower case) or an error naming it.
@@ -1198,7 +1342,19 @@ impl Reader {
             if let Some(r) = elements::finish(&e.state, &e.name, &mut warns) {
                 match r.map_err(|m| invalid(e, m))? {
                     Finished::Line(l) => net.lines.push(l),
-                    Finished::Load(l) => net.loads.push(l),
+                    Finished::Load(l) => {
+                        let refs = match &e.state {
+                            State::Load(s) => Some(&s.shapes),
+                            State::Generator(s) => Some(&s.shapes),
+                            State::Pv(s) => Some(s.shapes()),
+                            State::Storage(s) => Some(s.shapes()),
+                            _ => None,
+                        };
+                        if let Some(r) = refs.filter(|r| **r != LoadShapeRefs::default()) {
+                            net.load_shape_refs.insert(l.name.clone(), r.clone());
+                        }
+                        net.loads.push(l)
+                    }
                     Finished::Capacitor(c) => net.capacitors.push(c),
                     Finished::Transformer(t) => net.transformers.push(t),
                     Finished::Vsource(v) => net.vsources.push(v),
@@ -1206,6 +1362,14 @@ impl Reader {
             }
             for w in warns.drain(..) {
                 out_warns.push((e.loc.clone(), format!("{}.{}: {w}", e.class.name(), e.name)));
+            }
+        }
+        for e in &self.elems {
+            if let State::Shape(sh) = &e.state {
+                net.load_shapes.push(sh.finish(&e.name, &mut warns));
+                for w in warns.drain(..) {
+                    out_warns.push((e.loc.clone(), format!("LoadShape.{}: {w}", e.name)));
+                }
             }
         }
         for e in &self.elems {

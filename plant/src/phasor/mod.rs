@@ -162,13 +162,18 @@ struct LoadBranch {
     vlow: f64,
     /// Admittance stamped into Y for this branch, S.
     y_stamped: Complex64,
+    /// False for generators, PVSystems and storage: the load multiplier does not scale
+    /// them (OpenDSS's `LoadMult` applies to loads only).
+    scaled: bool,
 }
 
 impl LoadBranch {
     /// Rated power at load multiplier `mult`: P scaled, Q too except for models 6 and 7.
     #[inline]
     fn s_at(&self, mult: f64) -> Complex64 {
-        if self.model.q_is_fixed() {
+        if !self.scaled {
+            self.s_va
+        } else if self.model.q_is_fixed() {
             Complex64::new(self.s_va.re * mult, self.s_va.im)
         } else {
             self.s_va * mult
@@ -206,7 +211,10 @@ impl LoadBranch {
 ///   OpenDSS's `InterpolateY95_YLow`; models 6 and 7 use `Re(Y)/vmin^2 + j Im(Y)`.
 ///
 /// A Generator (model 1, [`LoadModel::GeneratorPq`]) has no `vlow` region: `Y / vmin^2`
-/// below `vmin`. Model 8 multiplies all but the lowest region by the drop-out factor
+/// below `vmin`. A Generator model 3 ([`LoadModel::GeneratorPv`]) is `conj(S/V)` at every
+/// voltage (its Q is set by the solver). A current-limited source
+/// ([`LoadModel::LimitedCurrent`]) is `conj(S/V)` down to `vmin` and
+/// `conj(S / (vmin Vb V/|V|))` below it (`conj(S)` in place of `S` for Generator model 7). Model 8 multiplies all but the lowest region by the drop-out factor
 /// `(1 + tanh(500 (|V|/Vb - v_drop))) / 2` when `v_drop > 0`. The phasor solver and the
 /// EMT's controlled loads both use this one law.
 #[inline]
@@ -285,6 +293,15 @@ pub fn load_current(
         LoadModel::GeneratorPq if below => y95 * v,
         LoadModel::GeneratorPq if above => y105 * v,
         LoadModel::GeneratorPq => (s_va / v).conj(),
+        LoadModel::GeneratorPv { .. } | LoadModel::LimitedCurrent { .. } if vmag == 0.0 => {
+            Complex64::new(0.0, 0.0)
+        }
+        LoadModel::GeneratorPv { .. } => (s_va / v).conj(),
+        LoadModel::LimitedCurrent { flip_q } if vmag < vmin * vb => {
+            let s = if flip_q { s_va.conj() } else { s_va };
+            (s / (v / vmag * (vmin * vb))).conj()
+        }
+        LoadModel::LimitedCurrent { .. } => (s_va / v).conj(),
         LoadModel::Zipv(z) => {
             let part = |y: Complex64, fp: f64, fq: f64| Complex64::new(y.re * fp, y.im * fq);
             let i = if below {
@@ -332,6 +349,19 @@ impl CompiledInverter {
         let i1 = (self.s_va / (v1 * 3.0)).conj();
         [i1, a2 * i1, a * i1]
     }
+}
+
+/// A Generator model 3 (constant P and |V|) bound to its load branches.
+#[derive(Debug, Clone, Copy)]
+struct PvControl {
+    /// Its branches: `branches[first..first + count]`.
+    first: usize,
+    count: usize,
+    /// Target of the branch-voltage magnitude average, V.
+    target_v: f64,
+    /// Reactive power limits per branch, var delivered (OpenDSS's `varMax`, `varMin`).
+    qmax: f64,
+    qmin: f64,
 }
 
 /// A regulator control bound to its compiled transformer.
@@ -386,6 +416,7 @@ pub struct PowerFlow {
     elements: Vec<CompiledElement>,
     branches: Vec<LoadBranch>,
     inverters: Vec<CompiledInverter>,
+    pv_controls: Vec<PvControl>,
     regs: Vec<CompiledReg>,
     caps: Vec<CompiledCapControl>,
     source_current: Vec<Complex64>,
@@ -600,6 +631,7 @@ impl PowerFlow {
             });
         }
         let mut branches = Vec::new();
+        let mut pv_controls = Vec::new();
         for (i, ld) in net.loads.iter().enumerate().filter(|(_, l)| l.enabled) {
             let name = format!("Load.{}", ld.name);
             let ph = ld.phases;
@@ -622,6 +654,31 @@ impl PowerFlow {
                 });
             }
             let s = Complex64::new(ld.p_w, ld.q_var) / ph as f64;
+            let scaled = !["generator.", "pvsystem.", "storage."]
+                .iter()
+                .any(|k| ld.name.starts_with(k));
+            if let LoadModel::GeneratorPv {
+                vpu,
+                qmax_var,
+                qmin_var,
+            } = ld.model
+            {
+                // OpenDSS averages a delta element's line-line magnitudes divided by
+                // sqrt 3 and compares them with `Vpu kV / sqrt 3`, or with `Vpu kV` for
+                // one phase (so a 1-phase delta generator holds sqrt 3 Vpu kV).
+                let quirk = if ld.conn == Connection::Delta && ph == 1 {
+                    3f64.sqrt()
+                } else {
+                    1.0
+                };
+                pv_controls.push(PvControl {
+                    first: branches.len(),
+                    count: ph,
+                    target_v: vpu * vb * quirk,
+                    qmax: qmax_var / ph as f64,
+                    qmin: qmin_var / ph as f64,
+                });
+            }
             for p in 0..ph {
                 let (hi, lo) = match (ld.conn, ph) {
                     (Connection::Wye, _) => (cn[p], cn[ph]),
@@ -639,6 +696,7 @@ impl PowerFlow {
                     vmax: ld.vmaxpu,
                     vlow: ld.vlowpu,
                     y_stamped: Complex64::new(0.0, 0.0),
+                    scaled,
                 });
             }
         }
@@ -748,6 +806,7 @@ impl PowerFlow {
             elements,
             branches,
             inverters,
+            pv_controls,
             regs,
             caps,
             source_current,
@@ -997,10 +1056,12 @@ impl PowerFlow {
         let mult = self.load_mult;
         let mut worst = (0usize, f64::INFINITY);
         let budget = self.max_iter.saturating_mul(EXTRA_ITERATIONS_FACTOR);
+        let dqdv = self.pv_sensitivities();
         for it in 1..=budget {
             if it > self.max_iter && worst.1 > OPENDSS_DEFAULT_TOLERANCE_PU {
                 break;
             }
+            self.update_pv_controls(&dqdv);
             self.rhs.copy_from_slice(&self.source_current);
             for b in &self.branches {
                 let vh = b.hi.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
@@ -1052,6 +1113,95 @@ impl PowerFlow {
             node: format!("{}.{}", node.bus, node.node),
             change_pu: worst.1,
         })
+    }
+
+    /// Branch voltage of load branch `b` at the present voltages.
+    #[inline]
+    fn branch_v(&self, b: &LoadBranch) -> Complex64 {
+        b.hi.map_or(Complex64::new(0.0, 0.0), |k| self.v[k])
+            - b.lo.map_or(Complex64::new(0.0, 0.0), |k| self.v[k])
+    }
+
+    /// For each Generator model 3, the change of reactive power (var per branch) per volt
+    /// of its branch-voltage average, from the factored `Y` at the present voltages: one
+    /// var more on each branch injects `conj(j / V)`, and `Y` gives the voltage change.
+    /// (OpenDSS measures the same slope with a bumped solution and takes a tenth of it per
+    /// iteration; the converged solution is the same: the average at its target, or Q at
+    /// a limit.)
+    fn pv_sensitivities(&mut self) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.pv_controls.len());
+        for c in self.pv_controls.clone() {
+            let brs = &self.branches[c.first..c.first + c.count];
+            let mut rhs = vec![Complex64::new(0.0, 0.0); self.nodes.len()];
+            let vb: Vec<Complex64> = brs.iter().map(|b| self.branch_v(b)).collect();
+            for (b, v) in brs.iter().zip(&vb) {
+                if v.norm_sqr() == 0.0 {
+                    continue;
+                }
+                let di = (Complex64::new(0.0, 1.0) / v).conj();
+                if let Some(k) = b.hi {
+                    rhs[k] += di;
+                }
+                if let Some(k) = b.lo {
+                    rhs[k] -= di;
+                }
+            }
+            self.lu.solve_with_work(&mut rhs, &mut self.work);
+            let node = |k: Option<usize>| k.map_or(Complex64::new(0.0, 0.0), |k| rhs[k]);
+            let mut dv = 0.0;
+            for (b, v) in brs.iter().zip(&vb) {
+                let d = node(b.hi) - node(b.lo);
+                let m = v.norm();
+                if m > 0.0 {
+                    dv += (d * v.conj()).re / m;
+                }
+            }
+            dv /= c.count as f64;
+            out.push(if dv > 0.0 && dv.is_finite() {
+                1.0 / dv
+            } else {
+                0.0
+            });
+        }
+        out
+    }
+
+    /// Moves each Generator model 3's reactive power towards its voltage target (see
+    /// [`PowerFlow::pv_sensitivities`]), within its limits as OpenDSS tests them (above
+    /// the maximum: the maximum; else below the minimum: the minimum).
+    fn update_pv_controls(&mut self, dqdv: &[f64]) {
+        for (c, &slope) in self.pv_controls.iter().zip(dqdv) {
+            let brs = &self.branches[c.first..c.first + c.count];
+            let mut avg = 0.0;
+            for b in brs {
+                let vh = b.hi.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
+                let vl = b.lo.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
+                avg += (vh - vl).norm();
+            }
+            avg /= c.count as f64;
+            // Delivered vars per branch (the branch power is a load's: negative).
+            let mut q = -brs[0].s_va.im + slope * (c.target_v - avg);
+            if q > c.qmax {
+                q = c.qmax;
+            } else if q < c.qmin {
+                q = c.qmin;
+            }
+            for b in &mut self.branches[c.first..c.first + c.count] {
+                b.s_va.im = -q;
+            }
+        }
+    }
+
+    /// Reactive power each Generator model 3 delivers now, var (total), with the index of
+    /// its load in the network's list.
+    pub fn pv_generator_vars(&self) -> Vec<(usize, f64)> {
+        self.pv_controls
+            .iter()
+            .map(|c| {
+                let b = &self.branches[c.first];
+                (b.load, -b.s_va.im * c.count as f64)
+            })
+            .collect()
     }
 
     /// Solves as OpenDSS's snapshot does: power flow, then (unless `ControlMode=OFF`)
