@@ -127,3 +127,52 @@ fn pvsystem_on_a_two_bus_line() {
     // Exact but for the solver tolerance (1e-12 pu): 1e-8 relative.
     assert!((s - want).norm() < 1e-8 * want.norm(), "{s} vs {want}");
 }
+
+/// `LoadShape::mult_at_hour` against OpenDSS 0.14.5's daily mode: a model-2 load
+/// (`kW=100 kvar=100`) on a stiff source took these multipliers at these hours (OpenDSS
+/// had stepped 1 s past each hour set; the load's power divided by 100, 4 decimals, with
+/// a voltage drop below 1e-3 of the multiplier). Fixed 0.5 h interval `[1 2 3 4]`, Q
+/// `[5 6 7 8]`; hours `[0 1 3 6]` with `[1 2 3 4]` (interpolated, wrapped past 6 h).
+#[test]
+fn load_shape_lookup_is_opendss_s() {
+    use plant::network::LoadShape;
+    let fixed = LoadShape {
+        name: "f".into(),
+        interval_h: Some(0.5),
+        hours: vec![],
+        p_mult: vec![1.0, 2.0, 3.0, 4.0],
+        q_mult: Some(vec![5.0, 6.0, 7.0, 8.0]),
+        use_actual: false,
+    };
+    let hourly = LoadShape {
+        name: "h".into(),
+        interval_h: None,
+        hours: vec![0.0, 1.0, 3.0, 6.0],
+        p_mult: vec![1.0, 2.0, 3.0, 4.0],
+        q_mult: None,
+        use_actual: false,
+    };
+    let s = 1.0 / 3600.0;
+    // (hour, fixed P, fixed Q, hourly P) as OpenDSS gave them.
+    let cases = [
+        (0.0, 4.0, 8.0, 1.0),
+        (0.2, 4.0, 8.0, 1.2),
+        (0.25, 1.0, 5.0, 1.25),
+        (0.5, 1.0, 5.0, 1.5),
+        (1.0, 2.0, 6.0, 2.0),
+        (1.74, 3.0, 7.0, 2.37),
+        (1.76, 4.0, 8.0, 2.38),
+        (2.3, 1.0, 5.0, 2.65),
+        (5.9, 4.0, 8.0, 3.9667),
+        (6.0, 4.0, 8.0, 1.0),
+        (7.5, 3.0, 7.0, 2.25),
+        (13.0, 2.0, 6.0, 2.0),
+    ];
+    for (h, fp, fq, hp) in cases {
+        assert_eq!(fixed.mult_at_hour(h + s), (fp, fq), "fixed at {h}");
+        let (p, q) = hourly.mult_at_hour(h + s);
+        // OpenDSS's figure carries its 1e-3 voltage drop and 4 decimals; the
+        // interpolation itself is exact: 1e-3.
+        assert!((p - hp).abs() < 1e-3 && p == q, "hourly at {h}: {p}");
+    }
+}
