@@ -467,6 +467,14 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
         snap_iters += pf.solve_power_flow().context("snapshot solve")?;
     }
     let snap_s = t0.elapsed().as_secs_f64() / c.snapshots as f64;
+    // Warm re-solve: the converged circuit solved again (OpenDSS's repeated `Solve`).
+    pf.solve_power_flow().context("snapshot solve")?;
+    let tw = Instant::now();
+    let mut warm_iters = 0;
+    for _ in 0..c.snapshots {
+        warm_iters += pf.solve_power_flow().context("warm re-solve")?;
+    }
+    let warm_s = tw.elapsed().as_secs_f64() / c.snapshots as f64;
     // Time series: warm start, multiplier changing every step.
     let t1 = Instant::now();
     let mut ts_iters = 0;
@@ -480,10 +488,12 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
     let rate = c.steps as f64 / ts_s;
     if c.json {
         println!(
-            "{{\"tool\":\"gfems\",\"nodes\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
+            "{{\"tool\":\"gfems\",\"nodes\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"warm_us\":{:.3},\"warm_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
             pf.nodes().len(),
             snap_s * 1e6,
             snap_iters as f64 / c.snapshots as f64,
+            warm_s * 1e6,
+            warm_iters as f64 / c.snapshots as f64,
             c.steps,
             ts_s,
             rate,
@@ -496,6 +506,11 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
             "snapshot from no-load start: {:.2} us ({:.1} iterations)",
             snap_s * 1e6,
             snap_iters as f64 / c.snapshots as f64
+        );
+        println!(
+            "warm re-solve: {:.2} us ({:.1} iterations)",
+            warm_s * 1e6,
+            warm_iters as f64 / c.snapshots as f64
         );
         println!(
             "time series: {} steps in {:.3} s = {:.0} solves/s ({:.2} iterations per step, tolerance {} pu)",

@@ -371,14 +371,16 @@ pub struct Lu<T> {
     scale: Vec<f64>,
     /// 1 / U(k,k), so that the backward substitution multiplies instead of divides.
     inv_diag: Vec<T>,
-    /// U by rows without the diagonal, `(column, value)`, in `Symbolic::idx` order (row k of U and column
-    /// k of L share their pattern).
-    urow: Vec<(u32, T)>,
-    /// L by rows: `(column, value)` of row k in `lrow[lrow_ptr[k]..lrow_ptr[k+1]]`, and
-    /// where each value comes from in `pack` (the forward substitution gathers along a
-    /// row instead of scattering down a column: no store-to-load chains).
+    /// U by rows without the diagonal: the values, in `Symbolic::idx` order (row k of U
+    /// and column k of L share their pattern, so `idx` holds U's columns). Columns and
+    /// values are kept apart (20 bytes an entry in the substitutions, not 24).
+    urow: Vec<T>,
+    /// L by rows: columns and values of row k in `lrow_*[lrow_ptr[k]..lrow_ptr[k+1]]`,
+    /// and where each value comes from in `pack` (the forward substitution gathers along
+    /// a row instead of scattering down a column: no store-to-load chains).
     lrow_ptr: Vec<usize>,
-    lrow: Vec<(u32, T)>,
+    lrow_col: Vec<u32>,
+    lrow_val: Vec<T>,
     lrow_src: Vec<u32>,
 }
 
@@ -391,9 +393,10 @@ impl<T: Scalar> Lu<T> {
             vals: vec![T::zero(); sym.n + 2 * sym.idx.len()],
             scale: vec![0.0; sym.n],
             inv_diag: vec![T::zero(); sym.n],
-            urow: sym.idx.iter().map(|&i| (i, T::zero())).collect(),
+            urow: vec![T::zero(); sym.idx.len()],
             lrow_ptr: Vec::new(),
-            lrow: Vec::new(),
+            lrow_col: Vec::new(),
+            lrow_val: Vec::new(),
             lrow_src: Vec::new(),
         };
         // Transpose the pattern of L (column k holds rows idx[ptr[k]..ptr[k+1]]).
@@ -407,14 +410,15 @@ impl<T: Scalar> Lu<T> {
         }
         let mut fill = count.clone();
         let m = sym.idx.len();
-        lu.lrow = vec![(0, T::zero()); m];
+        lu.lrow_col = vec![0; m];
+        lu.lrow_val = vec![T::zero(); m];
         lu.lrow_src = vec![0; m];
         for k in 0..n {
             for p in sym.ptr[k]..sym.ptr[k + 1] {
                 let i = sym.idx[p] as usize;
                 let at = fill[i];
                 fill[i] += 1;
-                lu.lrow[at].0 = k as u32;
+                lu.lrow_col[at] = k as u32;
                 lu.lrow_src[at] = p as u32;
             }
         }
@@ -466,11 +470,9 @@ impl<T: Scalar> Lu<T> {
         for k in 0..n {
             self.inv_diag[k] = T::one() / self.vals[k];
         }
-        for (p, e) in self.urow.iter_mut().enumerate() {
-            e.1 = self.vals[n + p];
-        }
-        for (e, &src) in self.lrow.iter_mut().zip(&self.lrow_src) {
-            e.1 = self.vals[n + m + src as usize];
+        self.urow.copy_from_slice(&self.vals[n..n + m]);
+        for (e, &src) in self.lrow_val.iter_mut().zip(&self.lrow_src) {
+            *e = self.vals[n + m + src as usize];
         }
         Ok(())
     }
@@ -499,18 +501,22 @@ impl<T: Scalar> Lu<T> {
         // (asserted above).
         // Forward: row k of L (gathered), the permutation read on the way.
         for k in 0..n {
-            let row = &self.lrow[lptr[k]..lptr[k + 1]];
+            let (lo, hi) = (lptr[k], lptr[k + 1]);
+            let cols = &self.lrow_col[lo..hi];
+            let vals = &self.lrow_val[lo..hi];
             let mut a = unsafe { *x.get_unchecked(perm[k]) };
-            for &(j, l) in row {
+            for (&j, &l) in cols.iter().zip(vals) {
                 a -= l * unsafe { *work.get_unchecked(j as usize) };
             }
             unsafe { *work.get_unchecked_mut(k) = a };
         }
         // Backward: row k of U, written back through the permutation on the way.
         for k in (0..n).rev() {
-            let row = &self.urow[ptr[k]..ptr[k + 1]];
+            let (lo, hi) = (ptr[k], ptr[k + 1]);
+            let cols = &sym.idx[lo..hi];
+            let vals = &self.urow[lo..hi];
             let mut a = unsafe { *work.get_unchecked(k) };
-            for &(j, u) in row {
+            for (&j, &u) in cols.iter().zip(vals) {
                 a -= u * unsafe { *work.get_unchecked(j as usize) };
             }
             let y = a * self.inv_diag[k];

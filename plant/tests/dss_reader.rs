@@ -795,14 +795,18 @@ fn capacitor_steps_and_delta() {
 #[test]
 fn ignored_classes_and_options_warn() {
     let s = read(&format!(
-        "New LoadShape.ls npts=3 mult=(1 2 3)\n{HEAD}\
+        "{HEAD}New LoadShape.ls npts=3 mult=(1 2 3)\n\
          New EnergyMeter.m element=Line.x\nNew Monitor.mon element=Line.x mode=1\n\
          New Load.l bus1=a yearly=ls daily=ls status=fixed xfkVA=50 spectrum=defaultload\n\
          Set markswitches=yes\n"
     ))
     .unwrap();
     let msgs: Vec<&str> = s.warnings.iter().map(|w| w.message.as_str()).collect();
-    assert!(msgs.iter().any(|m| m.contains("LoadShape.ls")));
+    // A load shape is kept (not ignored), with the load that names it.
+    assert!(!msgs.iter().any(|m| m.contains("LoadShape.ls")), "{msgs:?}");
+    assert_eq!(s.network.load_shapes[0].p_mult, vec![1.0, 2.0, 3.0]);
+    let refs = s.network.shapes_of("l").unwrap();
+    assert_eq!((refs.yearly.as_deref(), refs.daily.as_deref()), (Some("ls"), Some("ls")));
     assert!(msgs.iter().any(|m| m.contains("EnergyMeter.m")));
     assert!(msgs.iter().any(|m| m.contains("Monitor.mon")));
     // xfkVA=50 at OpenDSS's default allocation factor 0.5 and pf 0.88.
@@ -1033,7 +1037,7 @@ fn error_malformed_values() {
 
 #[test]
 fn error_unknown_names() {
-    let e = err_at("New PVSystem.pv bus1=a", 3, &["pvsystem"]);
+    let e = err_at("New WindGen.w bus1=a", 3, &["windgen"]);
     assert!(matches!(e, DssError::UnknownClass { .. }));
     let e = err_at(
         "New Load.s1a bus1=x kvx=1",

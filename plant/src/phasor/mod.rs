@@ -228,9 +228,19 @@ pub fn load_current(
     v: Complex64,
 ) -> Complex64 {
     let vb = vbase_v;
-    let yeq = s_va.conj() / (vb * vb);
+    let nsq = v.norm_sqr();
     // sqrt of the squared norm: `norm()` goes through `hypot`, several times slower.
-    let vmag = v.norm_sqr().sqrt();
+    let vmag = nsq.sqrt();
+    // The common case first: constant power within [vmin, vmax] (above vlow),
+    // `conj(S / V) = conj(S) V / |V|^2`, before any of the admittances below.
+    if matches!(model, LoadModel::ConstantPq | LoadModel::GeneratorPq)
+        && vmag > vmin * vb
+        && vmag <= vmax * vb
+        && (vmag > vlow * vb || model == LoadModel::GeneratorPq)
+    {
+        return s_va.conj() * v * (1.0 / nsq);
+    }
+    let yeq = s_va.conj() / (vb * vb);
     if vmag <= vlow * vb && model != LoadModel::GeneratorPq {
         return yeq * v;
     }
@@ -1057,12 +1067,14 @@ impl PowerFlow {
         let mut worst = (0usize, f64::INFINITY);
         let budget = self.max_iter.saturating_mul(EXTRA_ITERATIONS_FACTOR);
         let dqdv = self.pv_sensitivities();
+        // `rhs` starts each iteration as the source currents: here, then in the pass that
+        // compares the new voltages with the old (one pass over the nodes, no copy).
+        self.rhs.copy_from_slice(&self.source_current);
         for it in 1..=budget {
             if it > self.max_iter && worst.1 > OPENDSS_DEFAULT_TOLERANCE_PU {
                 break;
             }
             self.update_pv_controls(&dqdv);
-            self.rhs.copy_from_slice(&self.source_current);
             for b in &self.branches {
                 let vh = b.hi.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
                 let vl = b.lo.map_or(Complex64::new(0.0, 0.0), |k| self.v[k]);
@@ -1086,16 +1098,21 @@ impl PowerFlow {
                 }
             }
             self.lu.solve_with_work(&mut self.rhs, &mut self.work);
-            // Largest change in pu, compared squared (no square root per node).
+            // Largest change in pu, compared squared (no square root per node); the new
+            // voltages replace the old and `rhs` is reset for the next iteration.
             let mut worst_sq = (0usize, 0.0f64);
+            let (v, rhs) = (&mut self.v[..n], &mut self.rhs[..n]);
+            let (src, inv) = (&self.source_current[..n], &self.inv_vbase_sq[..n]);
             for i in 0..n {
-                let d = (self.rhs[i] - self.v[i]).norm_sqr() * self.inv_vbase_sq[i];
+                let new = rhs[i];
+                let d = (new - v[i]).norm_sqr() * inv[i];
                 if d > worst_sq.1 || d.is_nan() {
                     worst_sq = (i, d);
                 }
+                v[i] = new;
+                rhs[i] = src[i];
             }
             worst = (worst_sq.0, worst_sq.1.sqrt());
-            std::mem::swap(&mut self.v, &mut self.rhs);
             if !worst.1.is_finite() {
                 break;
             }
