@@ -488,8 +488,9 @@ fn bench_powerflow(c: &BenchPowerflowConfig) -> Result<()> {
     let rate = c.steps as f64 / ts_s;
     if c.json {
         println!(
-            "{{\"tool\":\"gfems\",\"nodes\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"warm_us\":{:.3},\"warm_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
+            "{{\"tool\":\"gfems\",\"nodes\":{},\"lu_nnz_l\":{},\"snapshot_us\":{:.3},\"snapshot_iterations\":{:.2},\"warm_us\":{:.3},\"warm_iterations\":{:.2},\"steps\":{},\"qsts_s\":{:.4},\"solves_per_s\":{:.1},\"iterations_per_step\":{:.3},\"tolerance_pu\":{}}}",
             pf.nodes().len(),
+            pf.lu_nnz(),
             snap_s * 1e6,
             snap_iters as f64 / c.snapshots as f64,
             warm_s * 1e6,
