@@ -31,8 +31,9 @@
 //!   charging/discharging/idling), `LoadShape` (kept in the network with the elements
 //!   that name it in `daily=`/`yearly=`/`duty=`, values in line or from
 //!   `mult=(file=...)`; `UseActual=yes` sets a load's kW and kvar as OpenDSS does).
-//!   `Fuse`, `Recloser` and `Relay` are read and reported, not acting; `CNData` and
-//!   `TSData` are read (a line using them is refused); `EnergyMeter`, `Monitor`,
+//!   `CNData` and `TSData` cables (in a `LineGeometry`, or `cncables=`/`tscables=` of a
+//!   line on a `LineSpacing`, bare neutrals beside them) by OpenDSS's cable constants.
+//!   `Fuse`, `Recloser` and `Relay` are read and reported, not acting; `EnergyMeter`, `Monitor`,
 //!   `GrowthShape`, `TCC_Curve`, `Spectrum`, `TShape` and `PriceShape` are accepted and
 //!   ignored with a warning (no effect on a snapshot power flow).
 //! - **More commands**: `BatchEdit <class>.<pattern>` (a small regular expression on

@@ -806,7 +806,10 @@ fn ignored_classes_and_options_warn() {
     assert!(!msgs.iter().any(|m| m.contains("LoadShape.ls")), "{msgs:?}");
     assert_eq!(s.network.load_shapes[0].p_mult, vec![1.0, 2.0, 3.0]);
     let refs = s.network.shapes_of("l").unwrap();
-    assert_eq!((refs.yearly.as_deref(), refs.daily.as_deref()), (Some("ls"), Some("ls")));
+    assert_eq!(
+        (refs.yearly.as_deref(), refs.daily.as_deref()),
+        (Some("ls"), Some("ls"))
+    );
     assert!(msgs.iter().any(|m| m.contains("EnergyMeter.m")));
     assert!(msgs.iter().any(|m| m.contains("Monitor.mon")));
     // xfkVA=50 at OpenDSS's default allocation factor 0.5 and pf 0.88.

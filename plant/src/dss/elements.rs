@@ -13,8 +13,8 @@ use super::der::{
     XYCURVE_PROPS,
 };
 use super::geometry::{
-    spacing_conductors, GeometrySt, LineConductors, SpacingSt, WireSi, WireSt, GEOMETRY_PROPS,
-    SPACING_PROPS, WIREDATA_PROPS,
+    spacing_conductors, GeometrySt, LineConductors, SpacingSt, WireSi, WireSt, CNDATA_PROPS,
+    GEOMETRY_PROPS, SPACING_PROPS, TSDATA_PROPS, WIREDATA_PROPS,
 };
 use super::lex::{self, BusSpec, Token, Units};
 use super::line_constants::{kron_eliminate, line_impedances, EarthModel};
@@ -132,6 +132,10 @@ pub(crate) enum Class {
     LineGeometry,
     /// `LineSpacing`.
     LineSpacing,
+    /// `CNData`: a concentric-neutral cable.
+    CnData,
+    /// `TSData`: a tape-shielded cable.
+    TsData,
     /// `PVSystem` (snapshot: a constant-power or current-limited source).
     PvSystem,
     /// `Storage` (snapshot: a constant-power source or sink by its state).
@@ -152,11 +156,9 @@ const IGNORED: &[(&str, &str)] = &[
     ("spectrum", "Spectrum"),
     ("tshape", "TShape"),
     ("priceshape", "PriceShape"),
-    ("cndata", "CNData"),
     ("fuse", "Fuse"),
     ("recloser", "Recloser"),
     ("relay", "Relay"),
-    ("tsdata", "TSData"),
 ];
 
 const LINECODE_PROPS: &[&str] = &[
@@ -608,6 +610,8 @@ impl Class {
             "reactor" => Class::Reactor,
             "linegeometry" => Class::LineGeometry,
             "linespacing" => Class::LineSpacing,
+            "cndata" => Class::CnData,
+            "tsdata" => Class::TsData,
             "pvsystem" => Class::PvSystem,
             "storage" => Class::Storage,
             "xycurve" => Class::XyCurve,
@@ -638,6 +642,8 @@ impl Class {
             Class::Reactor => "Reactor",
             Class::LineGeometry => "LineGeometry",
             Class::LineSpacing => "LineSpacing",
+            Class::CnData => "CNData",
+            Class::TsData => "TSData",
             Class::PvSystem => "PVSystem",
             Class::Storage => "Storage",
             Class::XyCurve => "XYcurve",
@@ -663,6 +669,8 @@ impl Class {
             Class::Reactor => REACTOR_PROPS,
             Class::LineGeometry => GEOMETRY_PROPS,
             Class::LineSpacing => SPACING_PROPS,
+            Class::CnData => CNDATA_PROPS,
+            Class::TsData => TSDATA_PROPS,
             Class::PvSystem => PVSYSTEM_PROPS,
             Class::Storage => STORAGE_PROPS,
             Class::XyCurve => XYCURVE_PROPS,
@@ -681,8 +689,8 @@ impl Class {
                 | Class::WireData
                 | Class::LineGeometry
                 | Class::LineSpacing
-                | Class::Ignored("CNData")
-                | Class::Ignored("TSData")
+                | Class::CnData
+                | Class::TsData
                 | Class::LoadShape
                 | Class::XyCurve
                 | Class::Ignored("GrowthShape")
@@ -902,6 +910,9 @@ pub(crate) struct LineSt {
     /// `spacing=` and `wires=`, while the impedances come from them.
     spacing: Option<SpacingSt>,
     wires: Option<Vec<WireSi>>,
+    /// `cncables=`/`tscables=` of a spacing line: the phase cables (`wires=` then gives
+    /// the bare neutrals after them).
+    cables: Option<Vec<WireSi>>,
     /// Earth model: the default in force when the line was created, or `earthmodel=`.
     pub(crate) earth_model: EarthModel,
     /// Earth resistivity for spacing lines, ohm-m (geometry lines use 100, as OpenDSS).
@@ -930,6 +941,7 @@ impl LineSt {
             geometry: None,
             spacing: None,
             wires: None,
+            cables: None,
             earth_model: EarthModel::Deri,
             rho_ohm_m: 100.0,
         }
@@ -958,6 +970,7 @@ impl LineSt {
         self.units_convert = 1.0;
         self.spacing = None;
         self.wires = None;
+        self.cables = None;
         self.geometry = Some(g);
     }
 
@@ -971,10 +984,17 @@ impl LineSt {
         self.spacing = Some(s);
     }
 
-    /// `wires=`: the wires of a spacing line, in conductor order.
+    /// `wires=`: the wires of a spacing line, in conductor order (after the cables when
+    /// `cncables=`/`tscables=` gave them).
     pub(crate) fn set_wires(&mut self, w: Vec<WireSi>) {
         self.geometry = None;
         self.wires = Some(w);
+    }
+
+    /// `cncables=`/`tscables=`: the phase cables of a spacing line.
+    pub(crate) fn set_cables(&mut self, w: Vec<WireSi>) {
+        self.geometry = None;
+        self.cables = Some(w);
     }
 
     fn effective_seq(&self) -> Seq {
@@ -1101,11 +1121,6 @@ impl LineSt {
                     None => self.units_convert * lex::convert(prev, u),
                 };
             }
-            "cncables" | "tscables" => {
-                return Err(PropErr::Unsupported(format!(
-                    "cable line impedances (`{prop}`: CNData/TSData)"
-                )))
-            }
             "earthmodel" => {
                 self.earth_model = EarthModel::parse(&t.value)
                     .ok_or_else(|| PropErr::Bad("expected carson, fullcarson or deri".into()))?;
@@ -1129,7 +1144,11 @@ impl LineSt {
     /// Per-metre R, X (at the base frequency) and C from the line's conductors, when its
     /// impedances come from a geometry or a spacing.
     fn conductor_mats(&self) -> Result<Option<(RMat, RMat, RMat)>, String> {
-        let (lc, rho) = match (&self.geometry, &self.spacing, &self.wires) {
+        let all: Option<Vec<WireSi>> = match (&self.cables, &self.wires) {
+            (Some(c), w) => Some(c.iter().chain(w.iter().flatten()).copied().collect()),
+            (None, w) => w.clone(),
+        };
+        let (lc, rho) = match (&self.geometry, &self.spacing, &all) {
             (Some(g), _, _) => (g.clone(), 100.0),
             (None, Some(s), Some(w)) => (spacing_conductors(s, w)?, self.rho_ohm_m),
             (None, Some(_), None) => return Err("spacing= without wires=".into()),
@@ -2907,6 +2926,8 @@ impl State {
             Class::Reactor => State::Reactor(Box::new(ReactorSt::new(base_freq))),
             Class::LineGeometry => State::Geometry(Box::new(GeometrySt::new())),
             Class::LineSpacing => State::Spacing(Box::new(SpacingSt::new())),
+            Class::CnData => State::Wire(Box::new(WireSt::new_cn())),
+            Class::TsData => State::Wire(Box::new(WireSt::new_ts())),
             Class::PvSystem => State::Pv(Box::new(PvSt::new())),
             Class::Storage => State::Storage(Box::new(StorageSt::new())),
             Class::XyCurve => State::XyCurve(Box::new(XyCurveSt::new())),

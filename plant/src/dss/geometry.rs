@@ -10,7 +10,7 @@
 
 use super::elements::{PropErr, MAX_PHASES};
 use super::lex::{self, Token, Units};
-use super::line_constants::Conductor;
+use super::line_constants::{Cable, Conductor, Shield};
 
 type PResult = Result<(), PropErr>;
 
@@ -33,6 +33,57 @@ fn count(t: &Token, lo: usize, hi: usize) -> Result<usize, PropErr> {
 
 /// Property names of `WireData` (OpenDSS order).
 pub(crate) const WIREDATA_PROPS: &[&str] = &[
+    "rdc",
+    "rac",
+    "runits",
+    "gmrac",
+    "gmrunits",
+    "radius",
+    "radunits",
+    "normamps",
+    "emergamps",
+    "diam",
+    "seasons",
+    "ratings",
+    "capradius",
+    "like",
+];
+
+/// Property names of `CNData` (OpenDSS order: the strands, the cable, the core).
+pub(crate) const CNDATA_PROPS: &[&str] = &[
+    "k",
+    "diastrand",
+    "gmrstrand",
+    "rstrand",
+    "epsr",
+    "inslayer",
+    "diains",
+    "diacable",
+    "rdc",
+    "rac",
+    "runits",
+    "gmrac",
+    "gmrunits",
+    "radius",
+    "radunits",
+    "normamps",
+    "emergamps",
+    "diam",
+    "seasons",
+    "ratings",
+    "capradius",
+    "like",
+];
+
+/// Property names of `TSData` (OpenDSS order: the tape, the cable, the core).
+pub(crate) const TSDATA_PROPS: &[&str] = &[
+    "diashield",
+    "tapelayer",
+    "tapelap",
+    "epsr",
+    "inslayer",
+    "diains",
+    "diacable",
     "rdc",
     "rac",
     "runits",
@@ -76,7 +127,30 @@ pub(crate) const GEOMETRY_PROPS: &[&str] = &[
 /// Property names of `LineSpacing` (OpenDSS order).
 pub(crate) const SPACING_PROPS: &[&str] = &["nconds", "nphases", "x", "h", "units", "like"];
 
-/// A `WireData` as edited; negative values are "not given" as in OpenDSS.
+/// What a conductor data object is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum WireKind {
+    /// `WireData`.
+    Bare,
+    /// `CNData`: strands (count, diameter, GMR, resistance), as given.
+    Concentric {
+        k: i64,
+        dia_strand: f64,
+        gmr_strand: f64,
+        r_strand: f64,
+    },
+    /// `TSData`: shield diameter, tape thickness, overlap %, as given.
+    Tape {
+        dia_shield: f64,
+        tape_layer: f64,
+        tape_lap: f64,
+    },
+}
+
+/// A `WireData`, `CNData` or `TSData` as edited; negative values are "not given" as in
+/// OpenDSS. A cable's lengths (strand and shield sizes, insulation, cable diameter) are in
+/// the radius units, a strand's GMR in the GMR units, its resistance in the resistance
+/// units, as OpenDSS takes them.
 #[derive(Debug, Clone)]
 pub(crate) struct WireSt {
     rdc: f64,
@@ -87,6 +161,11 @@ pub(crate) struct WireSt {
     radius: f64,
     radius_units: Units,
     cap_radius: f64,
+    kind: WireKind,
+    eps_r: f64,
+    ins_layer: f64,
+    dia_ins: f64,
+    dia_cable: f64,
 }
 
 /// A wire in SI units.
@@ -97,6 +176,7 @@ pub(crate) struct WireSi {
     cap_radius_m: f64,
     rdc_ohm_per_m: f64,
     rac_ohm_per_m: f64,
+    cable: Option<Cable>,
 }
 
 impl WireSt {
@@ -110,10 +190,100 @@ impl WireSt {
             radius: -1.0,
             radius_units: Units::None,
             cap_radius: -1.0,
+            kind: WireKind::Bare,
+            eps_r: 2.3,
+            ins_layer: -1.0,
+            dia_ins: -1.0,
+            dia_cable: -1.0,
+        }
+    }
+
+    /// A `CNData` with OpenDSS's defaults (2 strands, sizes not given).
+    pub fn new_cn() -> Self {
+        Self {
+            kind: WireKind::Concentric {
+                k: 2,
+                dia_strand: -1.0,
+                gmr_strand: -1.0,
+                r_strand: -1.0,
+            },
+            ..Self::new()
+        }
+    }
+
+    /// A `TSData` with OpenDSS's defaults (20 % tape overlap, sizes not given).
+    pub fn new_ts() -> Self {
+        Self {
+            kind: WireKind::Tape {
+                dia_shield: -1.0,
+                tape_layer: -1.0,
+                tape_lap: 20.0,
+            },
+            ..Self::new()
         }
     }
 
     pub fn apply(&mut self, prop: &str, t: &Token) -> PResult {
+        match (&mut self.kind, prop) {
+            (WireKind::Concentric { k, .. }, "k") => {
+                *k = lex::int(&t.value).map_err(PropErr::Bad)?;
+                if *k < 2 {
+                    return Err(PropErr::Bad("at least 2 strands".into()));
+                }
+                return Ok(());
+            }
+            (
+                WireKind::Concentric {
+                    dia_strand,
+                    gmr_strand,
+                    ..
+                },
+                "diastrand",
+            ) => {
+                *dia_strand = f(t)?;
+                if *gmr_strand <= 0.0 {
+                    *gmr_strand = 0.7788 * 0.5 * *dia_strand;
+                }
+                return Ok(());
+            }
+            (WireKind::Concentric { gmr_strand, .. }, "gmrstrand") => {
+                *gmr_strand = f(t)?;
+                return Ok(());
+            }
+            (WireKind::Concentric { r_strand, .. }, "rstrand") => {
+                *r_strand = f(t)?;
+                return Ok(());
+            }
+            (WireKind::Tape { dia_shield, .. }, "diashield") => {
+                *dia_shield = f(t)?;
+                return Ok(());
+            }
+            (WireKind::Tape { tape_layer, .. }, "tapelayer") => {
+                *tape_layer = f(t)?;
+                return Ok(());
+            }
+            (WireKind::Tape { tape_lap, .. }, "tapelap") => {
+                *tape_lap = f(t)?;
+                return Ok(());
+            }
+            (_, "epsr") => {
+                self.eps_r = f(t)?;
+                return Ok(());
+            }
+            (_, "inslayer") => {
+                self.ins_layer = f(t)?;
+                return Ok(());
+            }
+            (_, "diains") => {
+                self.dia_ins = f(t)?;
+                return Ok(());
+            }
+            (_, "diacable") => {
+                self.dia_cable = f(t)?;
+                return Ok(());
+            }
+            _ => {}
+        }
         match prop {
             "rdc" => {
                 self.rdc = f(t)?;
@@ -188,12 +358,43 @@ impl WireSt {
         } else {
             self.radius
         };
+        let len = self.radius_units.metres();
+        let shield = match self.kind {
+            WireKind::Bare => None,
+            WireKind::Concentric {
+                k,
+                dia_strand,
+                gmr_strand,
+                r_strand,
+            } => Some(Shield::Concentric {
+                strands: u32::try_from(k).map_err(|_| "k must be positive")?,
+                strand_dia_m: dia_strand * len,
+                strand_gmr_m: gmr_strand * self.gmr_units.metres(),
+                strand_r_ohm_per_m: r_strand / per_m,
+                cable_dia_m: self.dia_cable * len,
+            }),
+            WireKind::Tape {
+                dia_shield,
+                tape_layer,
+                tape_lap,
+            } => Some(Shield::Tape {
+                shield_dia_m: dia_shield * len,
+                tape_layer_m: tape_layer * len,
+                lap_pct: tape_lap,
+            }),
+        };
         Ok(WireSi {
             gmr_m: self.gmr * self.gmr_units.metres(),
-            radius_m: self.radius * self.radius_units.metres(),
-            cap_radius_m: cap * self.radius_units.metres(),
+            radius_m: self.radius * len,
+            cap_radius_m: cap * len,
             rdc_ohm_per_m: self.rdc / per_m,
             rac_ohm_per_m: self.rac / per_m,
+            cable: shield.map(|shield| Cable {
+                shield,
+                eps_r: self.eps_r,
+                ins_layer_m: self.ins_layer * len,
+                dia_ins_m: self.dia_ins * len,
+            }),
         })
     }
 }
@@ -306,6 +507,7 @@ fn conductors(pos: &SpacingSt, wires: &[Option<WireSi>]) -> Result<Vec<Conductor
                 cap_radius_m: w.cap_radius_m,
                 rdc_ohm_per_m: w.rdc_ohm_per_m,
                 rac_ohm_per_m: w.rac_ohm_per_m,
+                cable: w.cable,
             })
         })
         .collect()
@@ -347,11 +549,6 @@ impl GeometrySt {
                 self.last_unit = u;
             }
             "reduce" => self.reduce = lex::boolean(&t.value).map_err(PropErr::Bad)?,
-            "cncable" | "tscable" | "cncables" | "tscables" => {
-                return Err(PropErr::Unsupported(format!(
-                    "cable conductors in a line geometry (`{prop}`: CNData/TSData)"
-                )))
-            }
             // Ratings and line type: no effect on a power flow.
             _ => {}
         }

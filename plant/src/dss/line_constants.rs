@@ -34,6 +34,24 @@
 //! (`D'` to the image of the other conductor, `r_c` the capacitance radius, by default the
 //! radius): `Y_c = j w C` with `C` Maxwell's nodal capacitance.
 //!
+//! **Cables** (CNData, TSData; OpenDSS's `CNLineConstants`, `TSLineConstants`): the phase
+//! conductors (the first `nphases`) are cables, any further ones bare neutrals. Each
+//! cable's shield becomes a conductor of its own at the cable's position, eliminated by
+//! Kron's reduction whatever `reduce` says:
+//!
+//! - concentric neutral of `k` strands on the circle of radius
+//!   `R = (D_cable - d_strand) / 2`: resistance `R_strand / k`, GMR
+//!   `(GMR_strand k R^(k-1))^(1/k)`, distance `R` to its own core and
+//!   `(D^k - R^k)^(1/k)` to the other conductors (`D` the centre distance);
+//! - tape shield: resistance `0.3183 rho_TS / (D_shield t sqrt(50 / (100 - lap)))`
+//!   (`rho_TS = 2.3718e-8 ohm m`, copper), GMR and distance to its own core
+//!   `(D_shield - t) / 2`, the centre distance to the others;
+//!
+//! with the earth terms of the cable's position (heights may be negative: below ground).
+//! The shunt admittance is the insulation's alone, per phase:
+//! `Y_c,ii = j w 2 pi e0 eps_r / ln(R_out / R_in)`, `R_out = D_ins / 2`,
+//! `R_in = R_out - t_ins`, no mutual terms, none for bare neutrals.
+//!
 //! Reducing to the phases (`reduce=yes`, or a geometry with fewer phases than conductors)
 //! is Kron's: the neutrals, the last conductors, are eliminated one at a time from the
 //! bottom, `Z' = Z_pp - Z_pn Z_nn^-1 Z_np` (grounded at both ends); `Y_c` keeps its
@@ -74,6 +92,49 @@ impl EarthModel {
     }
 }
 
+/// A cable's shield.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shield {
+    /// Concentric neutral strands (CNData).
+    Concentric {
+        /// Number of strands.
+        strands: u32,
+        /// Strand diameter, m.
+        strand_dia_m: f64,
+        /// Strand GMR, m.
+        strand_gmr_m: f64,
+        /// Strand resistance, ohm/m.
+        strand_r_ohm_per_m: f64,
+        /// Diameter over the strands (over the cable), m.
+        cable_dia_m: f64,
+    },
+    /// Copper tape (TSData).
+    Tape {
+        /// Diameter of the shield, m.
+        shield_dia_m: f64,
+        /// Tape thickness, m.
+        tape_layer_m: f64,
+        /// Tape overlap, percent.
+        lap_pct: f64,
+    },
+}
+
+/// What makes a conductor a cable: its shield and its insulation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cable {
+    /// The shield.
+    pub shield: Shield,
+    /// Relative permittivity of the insulation.
+    pub eps_r: f64,
+    /// Insulation thickness, m.
+    pub ins_layer_m: f64,
+    /// Diameter over the insulation, m.
+    pub dia_ins_m: f64,
+}
+
+/// OpenDSS's resistivity of a copper tape shield, ohm m.
+const RHO_TS: f64 = 2.3718e-8;
+
 /// One conductor, SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Conductor {
@@ -91,6 +152,8 @@ pub struct Conductor {
     pub rdc_ohm_per_m: f64,
     /// AC resistance at the power frequency, ohm/m.
     pub rac_ohm_per_m: f64,
+    /// The cable data when the conductor is a cable's core.
+    pub cable: Option<Cable>,
 }
 
 /// Series impedance (ohm/m) and shunt admittance `j w C` (S/m) of a set of conductors,
@@ -106,6 +169,9 @@ pub fn line_impedances(
     let n = conds.len();
     if n == 0 {
         return Err("no conductors".into());
+    }
+    if conds.iter().any(|c| c.cable.is_some()) {
+        return cable_impedances(conds, nphases, reduce, f_hz, rho_ohm_m, model);
     }
     for (i, c) in conds.iter().enumerate() {
         if c.y_m <= 0.0 || c.y_m.is_nan() {
@@ -137,31 +203,8 @@ pub fn line_impedances(
         return Err("frequency and earth resistivity must be positive".into());
     }
     let w = TWO_PI * f_hz;
-    let lfactor = Complex64::new(0.0, w * MU0 / TWO_PI);
-    let power_freq = f_hz > 40.0 && f_hz < 1000.0;
-    let me = Complex64::new(0.0, w * MU0 / rho_ohm_m).sqrt();
     let mut z = CMat::zeros(n);
-    for i in 0..n {
-        let mut zi = z_internal(&conds[i], f_hz, w, model);
-        let zspacing = if power_freq {
-            zi.im = 0.0;
-            lfactor * (1.0 / conds[i].gmr_m).ln()
-        } else {
-            lfactor * (1.0 / conds[i].radius_m).ln()
-        };
-        z.set(
-            i,
-            i,
-            zi + zspacing + z_earth(conds, i, i, f_hz, w, rho_ohm_m, me, model),
-        );
-        for j in 0..i {
-            let dij = (conds[i].x_m - conds[j].x_m).hypot(conds[i].y_m - conds[j].y_m);
-            let v =
-                lfactor * (1.0 / dij).ln() + z_earth(conds, i, j, f_hz, w, rho_ohm_m, me, model);
-            z.set(i, j, v);
-            z.set(j, i, v);
-        }
-    }
+    conductor_z(conds, f_hz, rho_ohm_m, model, &mut z);
     let pfactor = -1.0 / TWO_PI / E0 / w;
     let mut p = CMat::zeros(n);
     for i in 0..n {
@@ -196,6 +239,225 @@ pub fn line_impedances(
         }
     }
     Ok((zr, ycr))
+}
+
+/// The cable form of [`line_impedances`] (see the module documentation): conductors
+/// `0..nphases` are cables, the rest bare neutrals.
+fn cable_impedances(
+    conds: &[Conductor],
+    nphases: usize,
+    reduce: bool,
+    f_hz: f64,
+    rho_ohm_m: f64,
+    model: EarthModel,
+) -> Result<(CMat, CMat), String> {
+    let n = conds.len();
+    let np = nphases.min(n);
+    let cables: Vec<Cable> = conds[..np]
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            c.cable.ok_or_else(|| {
+                format!(
+                    "conductor {} is a phase but not a cable (cables and bare wires mixed: the phases must be the cables)",
+                    i + 1
+                )
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    if conds[np..].iter().any(|c| c.cable.is_some()) {
+        return Err("a cable after the phases (only bare neutrals may follow the cables)".into());
+    }
+    let bad = |x: f64| !(x.is_finite() && x > 0.0);
+    for (i, c) in conds.iter().enumerate() {
+        if bad(c.gmr_m) || bad(c.radius_m) {
+            return Err(format!(
+                "conductor {}: GMR and radius must be positive",
+                i + 1
+            ));
+        }
+        if c.y_m.is_nan() || c.x_m.is_nan() {
+            return Err(format!("conductor {}: position is not a number", i + 1));
+        }
+        if model == EarthModel::Deri && bad(c.rdc_ohm_per_m) {
+            return Err(format!(
+                "conductor {}: the Deri earth model needs a positive Rdc",
+                i + 1
+            ));
+        }
+    }
+    for (i, cb) in cables.iter().enumerate() {
+        let what = |m: &str| format!("cable {}: {m}", i + 1);
+        if bad(cb.eps_r) || bad(cb.ins_layer_m) || bad(cb.dia_ins_m) {
+            return Err(what("EpsR, InsLayer and DiaIns must be positive"));
+        }
+        if cb.ins_layer_m >= cb.dia_ins_m / 2.0 {
+            return Err(what("the insulation is thicker than its radius"));
+        }
+        match cb.shield {
+            Shield::Concentric {
+                strands,
+                strand_dia_m,
+                strand_gmr_m,
+                strand_r_ohm_per_m,
+                cable_dia_m,
+            } => {
+                if strands < 2 || bad(strand_dia_m) || bad(strand_gmr_m) || bad(strand_r_ohm_per_m)
+                {
+                    return Err(what(
+                        "a concentric neutral needs k >= 2 strands and a positive DiaStrand, GmrStrand and Rstrand",
+                    ));
+                }
+                if bad(cable_dia_m - strand_dia_m) {
+                    return Err(what("DiaCable must exceed DiaStrand"));
+                }
+            }
+            Shield::Tape {
+                shield_dia_m,
+                tape_layer_m,
+                lap_pct,
+            } => {
+                if bad(shield_dia_m) || bad(tape_layer_m) || !(0.0..100.0).contains(&lap_pct) {
+                    return Err(what(
+                        "a tape shield needs a positive DiaShield and TapeLayer and a TapeLap in [0, 100)",
+                    ));
+                }
+                if tape_layer_m >= shield_dia_m {
+                    return Err(what("TapeLayer must be below DiaShield"));
+                }
+            }
+        }
+    }
+    if f_hz.is_nan() || rho_ohm_m.is_nan() || f_hz <= 0.0 || rho_ohm_m <= 0.0 {
+        return Err("frequency and earth resistivity must be positive".into());
+    }
+    let w = TWO_PI * f_hz;
+    let lfactor = Complex64::new(0.0, w * MU0 / TWO_PI);
+    let me = Complex64::new(0.0, w * MU0 / rho_ohm_m).sqrt();
+    let ze = |i: usize, j: usize| z_earth(conds, i, j, f_hz, w, rho_ohm_m, me, model);
+    let dist =
+        |i: usize, j: usize| (conds[i].x_m - conds[j].x_m).hypot(conds[i].y_m - conds[j].y_m);
+    // Shield i: (resistance, GMR, distance to its own core, and to conductor j != i).
+    let shield = |i: usize| -> (f64, f64, f64) {
+        match cables[i].shield {
+            Shield::Concentric {
+                strands,
+                strand_dia_m,
+                strand_gmr_m,
+                strand_r_ohm_per_m,
+                cable_dia_m,
+            } => {
+                let k = strands as f64;
+                let rad = 0.5 * (cable_dia_m - strand_dia_m);
+                let gmr = (strand_gmr_m * k * rad.powf(k - 1.0)).powf(1.0 / k);
+                (strand_r_ohm_per_m / k, gmr, rad)
+            }
+            Shield::Tape {
+                shield_dia_m,
+                tape_layer_m,
+                lap_pct,
+            } => {
+                let r = 0.3183 * RHO_TS
+                    / (shield_dia_m * tape_layer_m * (50.0 / (100.0 - lap_pct)).sqrt());
+                let gmr = 0.5 * (shield_dia_m - tape_layer_m);
+                (r, gmr, gmr)
+            }
+        }
+    };
+    let shield_to = |i: usize, j: usize| -> f64 {
+        let d = dist(i, j);
+        match cables[i].shield {
+            Shield::Concentric {
+                strands,
+                strand_dia_m,
+                cable_dia_m,
+                ..
+            } => {
+                let k = strands as f64;
+                let rad = 0.5 * (cable_dia_m - strand_dia_m);
+                (d.powf(k) - rad.powf(k)).powf(1.0 / k)
+            }
+            Shield::Tape { .. } => d,
+        }
+    };
+    let mut z = CMat::zeros(n + np);
+    conductor_z(conds, f_hz, rho_ohm_m, model, &mut z);
+    for i in 0..np {
+        let (r, gmr, own) = shield(i);
+        let si = n + i;
+        z.set(
+            si,
+            si,
+            Complex64::new(r, 0.0) + lfactor * (1.0 / gmr).ln() + ze(i, i),
+        );
+        for j in 0..i {
+            let v = lfactor * (1.0 / dist(i, j)).ln() + ze(i, j);
+            z.set(si, n + j, v);
+            z.set(n + j, si, v);
+        }
+        for j in 0..n {
+            let d = if i == j { own } else { shield_to(i, j) };
+            if !(d.is_finite() && d > 0.0) {
+                return Err(format!(
+                    "cable {} and conductor {} occupy the same space",
+                    i + 1,
+                    j + 1
+                ));
+            }
+            let v = lfactor * (1.0 / d).ln() + ze(i, j);
+            z.set(si, j, v);
+            z.set(j, si, v);
+        }
+    }
+    while z.n() > n {
+        z = kron_last(&z).ok_or("singular shield impedance in the Kron reduction")?;
+    }
+    let keep = if reduce && nphases > 0 && nphases < n {
+        nphases
+    } else {
+        n
+    };
+    while z.n() > keep {
+        z = kron_last(&z).ok_or("singular neutral impedance in the Kron reduction")?;
+    }
+    let mut yc = CMat::zeros(keep);
+    for (i, cb) in cables.iter().enumerate().take(keep) {
+        let r_out = 0.5 * cb.dia_ins_m;
+        let r_in = r_out - cb.ins_layer_m;
+        let y = TWO_PI * E0 * cb.eps_r * w / (r_out / r_in).ln();
+        yc.set(i, i, Complex64::new(0.0, y));
+    }
+    Ok((z, yc))
+}
+
+/// The conductors' own series impedances, self and mutual, into the leading `n x n`
+/// block of `z` (module documentation): at power frequency (40 to 1000 Hz) the GMR
+/// carries the internal inductance.
+fn conductor_z(conds: &[Conductor], f_hz: f64, rho: f64, model: EarthModel, z: &mut CMat) {
+    let w = TWO_PI * f_hz;
+    let lfactor = Complex64::new(0.0, w * MU0 / TWO_PI);
+    let power_freq = f_hz > 40.0 && f_hz < 1000.0;
+    let me = Complex64::new(0.0, w * MU0 / rho).sqrt();
+    for i in 0..conds.len() {
+        let mut zi = z_internal(&conds[i], f_hz, w, model);
+        let zspacing = if power_freq {
+            zi.im = 0.0;
+            lfactor * (1.0 / conds[i].gmr_m).ln()
+        } else {
+            lfactor * (1.0 / conds[i].radius_m).ln()
+        };
+        z.set(
+            i,
+            i,
+            zi + zspacing + z_earth(conds, i, i, f_hz, w, rho, me, model),
+        );
+        for j in 0..i {
+            let dij = (conds[i].x_m - conds[j].x_m).hypot(conds[i].y_m - conds[j].y_m);
+            let v = lfactor * (1.0 / dij).ln() + z_earth(conds, i, j, f_hz, w, rho, me, model);
+            z.set(i, j, v);
+            z.set(j, i, v);
+        }
+    }
 }
 
 /// Eliminates the last row and column.
@@ -343,6 +605,7 @@ mod tests {
             cap_radius_m: 0.721 / 2.0 * 0.0254,
             rdc_ohm_per_m: 0.306 / 1609.344 / 1.02,
             rac_ohm_per_m: 0.306 / 1609.344,
+            cable: None,
         }
     }
 

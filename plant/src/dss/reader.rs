@@ -552,9 +552,6 @@ impl Reader {
                             "Fuse" | "Recloser" | "Relay" => format!(
                                 "{n}.{name} read, not acting: protection does not operate in a power flow"
                             ),
-                            "CNData" | "TSData" => format!(
-                                "{n}.{name} read; lines using cable data are not supported"
-                            ),
                             _ => format!("{n}.{name} ignored: no effect on a snapshot power flow"),
                         },
                     );
@@ -685,7 +682,8 @@ impl Reader {
                         *state = self.elems[o].state.clone();
                     }
                 }
-                "geometry" | "spacing" | "wires" | "wire"
+                "geometry" | "spacing" | "wires" | "wire" | "cncable" | "tscable" | "cncables"
+                | "tscables"
                     if matches!(class, Class::Line | Class::LineGeometry) =>
                 {
                     self.conductor_prop(state, prop, tok, loc, &element)?;
@@ -920,12 +918,19 @@ impl Reader {
         if names.is_empty() {
             return Err(bad("a name is required".into()));
         }
+        let data_class = match prop {
+            "cncable" | "cncables" => Class::CnData,
+            "tscable" | "tscables" => Class::TsData,
+            _ => Class::WireData,
+        };
         let wires = || -> Result<Vec<geometry::WireSi>, DssError> {
             names
                 .iter()
-                .map(|n| match self.object_state(Class::WireData, n, loc)? {
-                    State::Wire(w) => w.si().map_err(|r| bad(format!("WireData.{n}: {r}"))),
-                    _ => Err(bad(format!("`{n}` is not a WireData"))),
+                .map(|n| match self.object_state(data_class, n, loc)? {
+                    State::Wire(w) => w
+                        .si()
+                        .map_err(|r| bad(format!("{}.{n}: {r}", data_class.name()))),
+                    _ => Err(bad(format!("`{n}` is not a {}", data_class.name()))),
                 })
                 .collect()
         };
@@ -945,9 +950,13 @@ impl Reader {
             }
             (State::Line(l), "spacing") => l.set_spacing(spacing()?),
             (State::Line(l), "wires" | "wire") => l.set_wires(wires()?),
+            (State::Line(l), "cncables" | "tscables") => l.set_cables(wires()?),
             (State::Geometry(g), "spacing") => g.set_spacing(&spacing()?),
-            (State::Geometry(g), "wire" | "wires") => g
-                .set_wires(&wires()?, prop == "wires")
+            (
+                State::Geometry(g),
+                "wire" | "wires" | "cncable" | "tscable" | "cncables" | "tscables",
+            ) => g
+                .set_wires(&wires()?, prop.ends_with('s'))
                 .map_err(|e| match e {
                     elements::PropErr::Bad(r)
                     | elements::PropErr::Bus(r)
