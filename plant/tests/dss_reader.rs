@@ -820,7 +820,10 @@ fn ignored_classes_and_options_warn() {
 
 /// A LineGeometry line and the same conductors as a LineSpacing with wires give the same
 /// impedances; `Set EarthModel` applies to lines created after it; units are sticky
-/// between geometry conductors.
+/// between geometry conductors. A line's own `earthmodel=` changes a spacing line and
+/// not a geometry line, whose impedances are the geometry's (OpenDSS 0.14.5 on this
+/// script: line c's R11 equals line a's, 8.66557e-5 ohm/ft; line e's is 0.0855581
+/// ohm/kft against b's 0.0866557).
 #[test]
 fn geometry_and_spacing_lines_agree() {
     let n = net(&format!(
@@ -833,10 +836,11 @@ fn geometry_and_spacing_lines_agree() {
          New LineSpacing.s nconds=4 nphases=3 units=ft x=[-4 -1.5 3 0] h=[28 28 28 24]\n\
          New Line.a bus1=src bus2=b geometry=g length=2000 units=ft\n\
          New Line.b bus1=b bus2=c spacing=s wires=[c c c n] length=2 units=kft\n\
-         New Line.c bus1=b bus2=d geometry=g length=2000 units=ft earthmodel=deri\n"
+         New Line.c bus1=b bus2=d geometry=g length=2000 units=ft earthmodel=deri\n\
+         New Line.e bus1=b bus2=e spacing=s wires=[c c c n] length=2 units=kft earthmodel=deri\n"
     ));
     let line = |name: &str| n.lines.iter().find(|l| l.name == name).unwrap();
-    let (a, b, c) = (line("a"), line("b"), line("c"));
+    let (a, b, c, e) = (line("a"), line("b"), line("c"), line("e"));
     assert_eq!((a.phases, b.phases), (3, 3));
     assert!((a.length_m - 609.6).abs() < 1e-9 && (b.length_m - 609.6).abs() < 1e-9);
     for i in 0..3 {
@@ -851,9 +855,10 @@ fn geometry_and_spacing_lines_agree() {
     let per_mile = 1609.344;
     assert!((a.r_ohm_per_m.get(0, 0) * per_mile - 0.4576).abs() < 5e-4);
     assert!((a.x_ohm_per_m.get(0, 0) * per_mile - 1.0780).abs() < 5e-4);
-    // Deri gives a slightly different earth return.
-    let d = (c.r_ohm_per_m.get(0, 0) - a.r_ohm_per_m.get(0, 0)).abs() / a.r_ohm_per_m.get(0, 0);
-    assert!(d > 1e-4 && d < 0.05, "{d}");
+    // OpenDSS's figures, per kft: Deri on the spacing line e, Carson on a, b and c.
+    assert_eq!(c.r_ohm_per_m.get(0, 0), a.r_ohm_per_m.get(0, 0));
+    assert!((b.r_ohm_per_m.get(0, 0) * 304.8 - 0.086655712166776).abs() < 1e-12);
+    assert!((e.r_ohm_per_m.get(0, 0) * 304.8 - 0.08555808498766199).abs() < 1e-12);
 }
 
 /// `kron=y` on a 4-conductor line code leaves a 3-phase code with the neutral eliminated

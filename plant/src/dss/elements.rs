@@ -915,6 +915,9 @@ pub(crate) struct LineSt {
     cables: Option<Vec<WireSi>>,
     /// Earth model: the default in force when the line was created, or `earthmodel=`.
     pub(crate) earth_model: EarthModel,
+    /// A geometry line's earth model: the geometry's, not the line's (`earthmodel=`
+    /// has no effect on it in OpenDSS).
+    geometry_earth: Option<EarthModel>,
     /// Earth resistivity for spacing lines, ohm-m (geometry lines use 100, as OpenDSS).
     rho_ohm_m: f64,
 }
@@ -943,6 +946,7 @@ impl LineSt {
             wires: None,
             cables: None,
             earth_model: EarthModel::Deri,
+            geometry_earth: None,
             rho_ohm_m: 100.0,
         }
     }
@@ -963,7 +967,8 @@ impl LineSt {
 
     /// `geometry=`: the line's impedances come from these conductors; its phases are
     /// the geometry's (its conductors, or its phases when reduced).
-    pub(crate) fn set_geometry(&mut self, g: LineConductors) {
+    pub(crate) fn set_geometry(&mut self, g: LineConductors, earth: EarthModel) {
+        self.geometry_earth = Some(earth);
         self.phases = g.line_phases();
         self.mats = None;
         self.linecode = None;
@@ -1162,7 +1167,11 @@ impl LineSt {
             ));
         }
         let f = self.base_freq;
-        let (z, yc) = line_impedances(&lc.conds, lc.nphases, lc.reduce, f, rho, self.earth_model)?;
+        let earth = match (&self.geometry, self.geometry_earth) {
+            (Some(_), Some(e)) => e,
+            _ => self.earth_model,
+        };
+        let (z, yc) = line_impedances(&lc.conds, lc.nphases, lc.reduce, f, rho, earth)?;
         let n = z.n();
         let (mut r, mut x, mut c) = (RMat::zeros(n), RMat::zeros(n), RMat::zeros(n));
         for i in 0..n {

@@ -181,6 +181,8 @@ pub(crate) struct Reader {
     bus_coords: HashMap<String, (f64, f64)>,
     /// `Set EarthModel`: the earth model new lines get.
     earth_model: EarthModel,
+    /// The earth model of each line geometry, fixed at its first use by a line.
+    geometry_earth: std::cell::RefCell<HashMap<String, EarthModel>>,
     calc_vbases: bool,
     solves: usize,
     warnings: Vec<DssWarning>,
@@ -235,6 +237,7 @@ impl Reader {
             bus_kv_base: HashMap::new(),
             bus_coords: HashMap::new(),
             earth_model: EarthModel::Deri,
+            geometry_earth: Default::default(),
             calc_vbases: false,
             solves: 0,
             warnings: Vec::new(),
@@ -946,7 +949,16 @@ impl Reader {
                         .map_err(|r| bad(format!("LineGeometry.{}: {r}", names[0])))?,
                     _ => return Err(bad("not a LineGeometry".into())),
                 };
-                l.set_geometry(g);
+                // OpenDSS computes a geometry's impedances once, under the earth model in
+                // force when a line first uses it, and a line's own `earthmodel=` does not
+                // change them (both measured in OpenDSS 0.14.5).
+                let earth = self
+                    .geometry_earth
+                    .borrow_mut()
+                    .entry(names[0].clone())
+                    .or_insert(self.earth_model)
+                    .to_owned();
+                l.set_geometry(g, earth);
             }
             (State::Line(l), "spacing") => l.set_spacing(spacing()?),
             (State::Line(l), "wires" | "wire") => l.set_wires(wires()?),
