@@ -361,6 +361,10 @@ pub enum CapControlKind {
     Kvar,
     /// Power factor of the monitored terminal on OpenDSS's 0..2 scale (leading above 1).
     PowerFactor,
+    /// Time of day (`type=time`): the bank is in from `on_setting` to `off_setting`, hours
+    /// (across midnight when `on_setting > off_setting`), at the solution's
+    /// [`Options::hour_h`].
+    Time,
 }
 
 /// Which phase (or combination) a capacitor control reads.
@@ -515,6 +519,9 @@ pub struct Options {
     pub tolerance_pu: f64,
     /// Multiplier on every load's P and Q.
     pub load_mult: f64,
+    /// Solution time of day, hours (`Set Hour`, `Sec`, `Time`; 0 by default). A snapshot
+    /// applies no load shape; time-of-day capacitor controls compare it.
+    pub hour_h: f64,
 }
 
 impl Default for Options {
@@ -527,6 +534,7 @@ impl Default for Options {
             max_iter: 15,
             tolerance_pu: 1e-6,
             load_mult: 1.0,
+            hour_h: 0.0,
         }
     }
 }

@@ -624,3 +624,40 @@ fn regcontrol_remote_bus() {
         "{msg}"
     );
 }
+
+/// CapControl `type=time` on IEEE 13's Cap1 against OpenDSS 0.14.5: each (solution time,
+/// ON/OFF hours, initial state) gives the state OpenDSS ends with after one `Solve`.
+#[test]
+fn capcontrol_time_of_day() {
+    let dir = feeder_dir("ieee13", true).unwrap();
+    // (Set command, ON h, OFF h, final state from open, final state from closed)
+    let cases = [
+        ("", 8, 20, false, false),
+        ("", 20, 8, false, true),
+        ("Set Hour=12", 8, 20, true, true),
+        ("Set Hour=12", 20, 8, false, false),
+        ("Set Hour=22", 8, 20, false, false),
+        ("Set Hour=22", 20, 8, true, true),
+        ("Set Time=(7 3599)", 8, 20, false, false),
+        ("Set Time=(7 3599)", 20, 8, false, true),
+        ("Set Time=(7 3601)", 8, 20, true, true),
+        ("Set Time=(7 3601)", 20, 8, false, false),
+        ("Set Hour=20", 8, 20, false, false),
+        ("Set Hour=20", 20, 8, true, true),
+    ];
+    for (set, on, off, from_open, from_closed) in cases {
+        for (initial, want) in [(0, from_open), (1, from_closed)] {
+            let text = format!(
+                "Redirect IEEE13Nodeckt.dss\n\
+                 New CapControl.cc capacitor=cap1 element=line.650632 type=time onsetting={on} offsetting={off} delay=1\n\
+                 Edit Capacitor.cap1 states=[{initial}]\n{set}\nSolve\n"
+            );
+            let s = plant::dss::read_str(&text, &dir.join("time.dss")).unwrap();
+            let mut pf = PowerFlow::new(&s.network).unwrap();
+            pf.solve().unwrap();
+            let states = pf.controlled_capacitor_states();
+            let (_, st) = states.iter().find(|(n, _)| n == "cap1").unwrap();
+            assert_eq!(st[0], want, "{set} ON {on} OFF {off} from {initial}");
+        }
+    }
+}

@@ -2079,11 +2079,7 @@ impl CapCtrlSt {
                         self.pf_off = 1.05;
                         CapControlKind::PowerFactor
                     }
-                    Some(b't') => {
-                        return Err(PropErr::Unsupported(
-                            "time-of-day capacitor control (type=time)".into(),
-                        ))
-                    }
+                    Some(b't') => CapControlKind::Time,
                     _ => {
                         return Err(PropErr::Bad(
                             "expected current, voltage, kvar, pf or time".into(),

@@ -96,6 +96,9 @@ const SET_OPTIONS: &[&str] = &[
     "algorithm",
     "earthmodel",
     "miniterations",
+    "hour",
+    "sec",
+    "time",
 ];
 
 /// `Set` options with no effect on a snapshot solution: accepted with a warning.
@@ -127,9 +130,6 @@ const SET_IGNORED: &[&str] = &[
     "trapezoidal",
     "number",
     "stepsize",
-    "hour",
-    "sec",
-    "time",
     "year",
     "loadshapeclass",
     "defaultdaily",
@@ -1153,6 +1153,22 @@ impl Reader {
                 } else {
                     return Err(bad("expected static, event or off"));
                 };
+            }
+            // OpenDSS's solution time: `Hour` the whole hours, `Sec` the seconds into the
+            // hour, `Time=(h s)` both.
+            "hour" | "sec" | "time" => {
+                let vals = lex::nums(&tok.value).map_err(|e| bad(&e))?;
+                let (h0, s0) = (
+                    self.options.hour_h.trunc(),
+                    self.options.hour_h.fract() * 3600.0,
+                );
+                let (h, s) = match (opt, vals.as_slice()) {
+                    ("hour", [h]) => (h.trunc(), s0),
+                    ("sec", [s]) => (h0, *s),
+                    ("time", [h, s]) => (h.trunc(), *s),
+                    _ => return Err(bad("expected a number (Time: hour and seconds)")),
+                };
+                self.options.hour_h = h + s / 3600.0;
             }
             "maxcontroliter" => self.options.max_control_iter = count()?,
             "maxiterations" | "maxiter" => self.options.max_iter = count()?,

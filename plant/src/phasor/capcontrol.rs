@@ -166,7 +166,7 @@ impl CapState {
                 }
                 CapControlKind::Voltage => (control_voltage(cc, cap, &v, nph), false),
                 CapControlKind::Kvar => (terminal_power(c, e, pf).im * 1e-3, true),
-                CapControlKind::PowerFactor => (0.0, true),
+                CapControlKind::PowerFactor | CapControlKind::Time => (0.0, true),
             };
             let (close_ok, open_ok) = if cc.kind == CapControlKind::PowerFactor {
                 let s = terminal_power(c, e, pf);
@@ -177,6 +177,18 @@ impl CapState {
                 let min_step = total_kvar / cap.step_q_var.len().max(1) as f64 * 0.5;
                 let need = if self.closed { min_step } else { min_open };
                 (p < cc.on_setting && kvar > need, p > cc.off_setting)
+            } else if cc.kind == CapControlKind::Time {
+                // OpenDSS 0.14.5 (measured on IEEE 13): with ON before OFF the bank is in
+                // within [ON, OFF) and out elsewhere; across midnight (ON after OFF) it
+                // goes in from ON, out within [OFF, ON), and stays as it is before OFF.
+                let h = net.options.hour_h.rem_euclid(24.0);
+                let (on, off) = (cc.on_setting, cc.off_setting);
+                if on <= off {
+                    let inside = h >= on && h < off;
+                    (inside, !inside)
+                } else {
+                    (h >= on, h >= off && h < on)
+                }
             } else if on_when_above {
                 (x > cc.on_setting, x < cc.off_setting)
             } else {
