@@ -983,6 +983,9 @@ impl ShapeSt {
 mod tests {
     use super::*;
 
+    /// Properties set, in order.
+    type Props = &'static [(&'static str, &'static str)];
+
     /// The PVSystem rules against OpenDSS 0.14.5 (dss-python 0.15.7), each case solved
     /// there on a stiff source (1e6 MVA, so the element sees 1.0 pu) and read off as the
     /// element's total power, printed to 4 decimals: the figures below are those prints.
@@ -991,7 +994,7 @@ mod tests {
     fn pvsystem_output_is_opendss_s() {
         let eff = Some((vec![0.1, 0.2, 0.4, 1.0], vec![0.86, 0.9, 0.93, 0.97]));
         let pt = Some((vec![0.0, 25.0, 75.0, 100.0], vec![1.2, 1.0, 0.8, 0.6]));
-        let cases: &[(&[(&str, &str)], bool, bool, f64, f64)] = &[
+        let cases: &[(Props, bool, bool, f64, f64)] = &[
             (&[], false, false, 500.0, 0.0),
             (
                 &[("pmpp", "100"), ("kva", "120"), ("irradiance", "0.5")],
@@ -1226,7 +1229,7 @@ mod tests {
     #[test]
     fn storage_output_is_opendss_s() {
         let base = [("kwrated", "100"), ("kva", "120")];
-        let cases: &[(&[(&str, &str)], f64, f64)] = &[
+        let cases: &[(Props, f64, f64)] = &[
             (&[("state", "discharging")], 100.0, 0.0),
             (&[("kw", "50")], 50.0, 0.0),
             (&[("kw", "-50")], -1.0, 0.0),

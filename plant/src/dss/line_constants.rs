@@ -134,6 +134,10 @@ pub struct Cable {
 
 /// OpenDSS's resistivity of a copper tape shield, ohm m.
 const RHO_TS: f64 = 2.3718e-8;
+/// OpenDSS's factor in the tape-shield resistance (1/pi to 4 figures, as OpenDSS writes
+/// it: its figures use this value).
+#[allow(clippy::approx_constant)]
+const TS_FACTOR: f64 = 0.3183;
 
 /// One conductor, SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -357,7 +361,7 @@ fn cable_impedances(
                 tape_layer_m,
                 lap_pct,
             } => {
-                let r = 0.3183 * RHO_TS
+                let r = TS_FACTOR * RHO_TS
                     / (shield_dia_m * tape_layer_m * (50.0 / (100.0 - lap_pct)).sqrt());
                 let gmr = 0.5 * (shield_dia_m - tape_layer_m);
                 (r, gmr, gmr)
