@@ -1236,6 +1236,38 @@ const NOISE: &[&str] = &[
     "Reactor.",
     "earthmodel=",
     "kron=y",
+    "PVSystem.",
+    "Storage.",
+    "Generator.",
+    "model=3",
+    "model=7",
+    "vpu=",
+    "maxkvar=",
+    "irradiance=",
+    "%pmpp=",
+    "effcurve=",
+    "p-tcurve=",
+    "XYcurve.",
+    "kvarmax=",
+    "state=",
+    "kw=-",
+    "limitcurrent=yes",
+    "LoadShape.",
+    "mult=(file=",
+    "useactual=yes",
+    "npts=",
+    "interval=0",
+    "hour=[",
+    "CNData.",
+    "TSData.",
+    "cncable=",
+    "tscable=",
+    "cncables=[",
+    "k=1",
+    "diacable=",
+    "tapelap=100",
+    "type=time",
+    "Set Hour=",
 ];
 
 fn mangle(text: &str, rng: &mut Rng) -> String {
@@ -1366,20 +1398,35 @@ fn random_garbage_never_panics() {
     }
 }
 
-/// The public OpenDSS feeders in `tests/data/feeders`, mangled: reading, compiling and
-/// solving never panic, and a solution that is returned is finite.
+/// The public OpenDSS feeders in `tests/data/feeders`, the DER feeder (`tests/data/der`:
+/// generators, PVSystem, Storage, XYcurves, load shapes) and the cable lines
+/// (`tests/data/cables`), mangled: reading, compiling and solving never panic, and a
+/// solution that is returned is finite.
 #[test]
 fn mangled_opendss_feeders_never_panic() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/feeders");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     let feeders = [
-        ("ieee13", "IEEE13Nodeckt.dss"),
-        ("ieee34-mod1", "ieee34Mod1.dss"),
-        ("ieee37", "ieee37.dss"),
-        ("ieee4-yy-bal", "4Bus-YY-Bal.DSS"),
-        ("ieee4-oyod-unbal", "4bus-OYOD-UnBal.dss"),
+        ("feeders/ieee13", "IEEE13Nodeckt.dss"),
+        ("feeders/ieee34-mod1", "ieee34Mod1.dss"),
+        ("feeders/ieee37", "ieee37.dss"),
+        ("feeders/ieee4-yy-bal", "4Bus-YY-Bal.DSS"),
+        ("feeders/ieee4-oyod-unbal", "4bus-OYOD-UnBal.dss"),
+        ("der", "der_feeder.dss"),
+        ("cables", "cables.dss"),
     ];
     let d = temp_dir("mangle-feeders");
-    std::fs::copy(root.join("IEEELineCodes.DSS"), d.join("IEEELineCodes.DSS")).unwrap();
+    std::fs::create_dir_all(d.join("feeders")).unwrap();
+    std::fs::copy(
+        root.join("feeders/IEEELineCodes.DSS"),
+        d.join("feeders/IEEELineCodes.DSS"),
+    )
+    .unwrap();
+    let copy_dir = |src: &Path, dst: &Path| {
+        std::fs::create_dir_all(dst).unwrap();
+        for e in std::fs::read_dir(src).unwrap().flatten() {
+            std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
+        }
+    };
     let mut rng = Rng(0xD1B5_4A32_D192_ED03);
     let rounds = std::env::var("DSS_FUZZ_ROUNDS")
         .ok()
@@ -1388,6 +1435,10 @@ fn mangled_opendss_feeders_never_panic() {
     let (mut solved, mut refused) = (0, 0);
     for round in 0..rounds {
         let (folder, master) = feeders[round % feeders.len()];
+        if folder == "der" {
+            // The DER feeder builds on IEEE 13 with fixed taps: that one intact.
+            copy_dir(&root.join("feeders/ieee13"), &d.join("feeders/ieee13"));
+        }
         let src = root.join(folder);
         let dst = d.join(folder);
         std::fs::create_dir_all(&dst).unwrap();
