@@ -661,3 +661,36 @@ fn capcontrol_time_of_day() {
         }
     }
 }
+
+/// The load shapes of the large feeders are kept with their loads, values as OpenDSS
+/// holds them (read from dss-python on the same masters): ckt24's `LS_PhaseC`
+/// (`mult=(file=...)`, `action=normalize`: 8760 hourly points, largest 1, point 1
+/// 0.482689597, point 4001 0.610488315) and the LV feeder's `Shape_17` (1440 points a
+/// minute apart, point 1 0.048, point 701 0.249, `UseActual` switched off by BatchEdit).
+#[test]
+fn large_feeders_keep_their_load_shapes() {
+    let read = |folder: &str, master: &str| {
+        let dir = feeder_dir(folder, false)?;
+        Some(plant::dss::read_file(&dir.join(master)).unwrap().network)
+    };
+    let Some(ckt24) = read("epri-ckt24", "master_ckt24.dss") else {
+        eprintln!("skipped: ../shared/feeders/epri-ckt24 not found");
+        return;
+    };
+    let s = ckt24.load_shape("ls_phasec").unwrap();
+    assert_eq!((s.p_mult.len(), s.interval_h), (8760, Some(1.0)));
+    assert_eq!((s.p_mult[0], s.p_mult[4000]), (0.482689597, 0.610488315));
+    assert_eq!(s.p_mult.iter().fold(0.0f64, |m, x| m.max(x.abs())), 1.0);
+    assert!(!s.use_actual);
+    let refs = ckt24.shapes_of("278071200").unwrap();
+    assert_eq!(refs.yearly.as_deref(), Some("ls_phasec"));
+    if let Some(lv) = read("ieee-lv-eu", "Master.dss") {
+        let s = lv.load_shape("shape_17").unwrap();
+        assert_eq!(s.p_mult.len(), 1440);
+        assert!((s.interval_h.unwrap() - 1.0 / 60.0).abs() < 1e-15);
+        assert_eq!((s.p_mult[0], s.p_mult[700]), (0.048, 0.249));
+        assert!(!s.use_actual);
+        // 55 defined (OpenDSS counts 56: its built-in `default` shape too).
+        assert_eq!(lv.load_shapes.len(), 55);
+    }
+}
