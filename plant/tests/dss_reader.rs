@@ -795,14 +795,21 @@ fn capacitor_steps_and_delta() {
 #[test]
 fn ignored_classes_and_options_warn() {
     let s = read(&format!(
-        "New LoadShape.ls npts=3 mult=(1 2 3)\n{HEAD}\
+        "{HEAD}New LoadShape.ls npts=3 mult=(1 2 3)\n\
          New EnergyMeter.m element=Line.x\nNew Monitor.mon element=Line.x mode=1\n\
          New Load.l bus1=a yearly=ls daily=ls status=fixed xfkVA=50 spectrum=defaultload\n\
          Set markswitches=yes\n"
     ))
     .unwrap();
     let msgs: Vec<&str> = s.warnings.iter().map(|w| w.message.as_str()).collect();
-    assert!(msgs.iter().any(|m| m.contains("LoadShape.ls")));
+    // A load shape is kept (not ignored), with the load that names it.
+    assert!(!msgs.iter().any(|m| m.contains("LoadShape.ls")), "{msgs:?}");
+    assert_eq!(s.network.load_shapes[0].p_mult, vec![1.0, 2.0, 3.0]);
+    let refs = s.network.shapes_of("l").unwrap();
+    assert_eq!(
+        (refs.yearly.as_deref(), refs.daily.as_deref()),
+        (Some("ls"), Some("ls"))
+    );
     assert!(msgs.iter().any(|m| m.contains("EnergyMeter.m")));
     assert!(msgs.iter().any(|m| m.contains("Monitor.mon")));
     // xfkVA=50 at OpenDSS's default allocation factor 0.5 and pf 0.88.
@@ -813,7 +820,10 @@ fn ignored_classes_and_options_warn() {
 
 /// A LineGeometry line and the same conductors as a LineSpacing with wires give the same
 /// impedances; `Set EarthModel` applies to lines created after it; units are sticky
-/// between geometry conductors.
+/// between geometry conductors. A line's own `earthmodel=` changes a spacing line and
+/// not a geometry line, whose impedances are the geometry's (OpenDSS 0.14.5 on this
+/// script: line c's R11 equals line a's, 8.66557e-5 ohm/ft; line e's is 0.0855581
+/// ohm/kft against b's 0.0866557).
 #[test]
 fn geometry_and_spacing_lines_agree() {
     let n = net(&format!(
@@ -826,10 +836,11 @@ fn geometry_and_spacing_lines_agree() {
          New LineSpacing.s nconds=4 nphases=3 units=ft x=[-4 -1.5 3 0] h=[28 28 28 24]\n\
          New Line.a bus1=src bus2=b geometry=g length=2000 units=ft\n\
          New Line.b bus1=b bus2=c spacing=s wires=[c c c n] length=2 units=kft\n\
-         New Line.c bus1=b bus2=d geometry=g length=2000 units=ft earthmodel=deri\n"
+         New Line.c bus1=b bus2=d geometry=g length=2000 units=ft earthmodel=deri\n\
+         New Line.e bus1=b bus2=e spacing=s wires=[c c c n] length=2 units=kft earthmodel=deri\n"
     ));
     let line = |name: &str| n.lines.iter().find(|l| l.name == name).unwrap();
-    let (a, b, c) = (line("a"), line("b"), line("c"));
+    let (a, b, c, e) = (line("a"), line("b"), line("c"), line("e"));
     assert_eq!((a.phases, b.phases), (3, 3));
     assert!((a.length_m - 609.6).abs() < 1e-9 && (b.length_m - 609.6).abs() < 1e-9);
     for i in 0..3 {
@@ -844,9 +855,10 @@ fn geometry_and_spacing_lines_agree() {
     let per_mile = 1609.344;
     assert!((a.r_ohm_per_m.get(0, 0) * per_mile - 0.4576).abs() < 5e-4);
     assert!((a.x_ohm_per_m.get(0, 0) * per_mile - 1.0780).abs() < 5e-4);
-    // Deri gives a slightly different earth return.
-    let d = (c.r_ohm_per_m.get(0, 0) - a.r_ohm_per_m.get(0, 0)).abs() / a.r_ohm_per_m.get(0, 0);
-    assert!(d > 1e-4 && d < 0.05, "{d}");
+    // OpenDSS's figures, per kft: Deri on the spacing line e, Carson on a, b and c.
+    assert_eq!(c.r_ohm_per_m.get(0, 0), a.r_ohm_per_m.get(0, 0));
+    assert!((b.r_ohm_per_m.get(0, 0) * 304.8 - 0.086655712166776).abs() < 1e-12);
+    assert!((e.r_ohm_per_m.get(0, 0) * 304.8 - 0.08555808498766199).abs() < 1e-12);
 }
 
 /// `kron=y` on a 4-conductor line code leaves a 3-phase code with the neutral eliminated
@@ -1033,7 +1045,7 @@ fn error_malformed_values() {
 
 #[test]
 fn error_unknown_names() {
-    let e = err_at("New PVSystem.pv bus1=a", 3, &["pvsystem"]);
+    let e = err_at("New WindGen.w bus1=a", 3, &["windgen"]);
     assert!(matches!(e, DssError::UnknownClass { .. }));
     let e = err_at(
         "New Load.s1a bus1=x kvx=1",
@@ -1224,6 +1236,38 @@ const NOISE: &[&str] = &[
     "Reactor.",
     "earthmodel=",
     "kron=y",
+    "PVSystem.",
+    "Storage.",
+    "Generator.",
+    "model=3",
+    "model=7",
+    "vpu=",
+    "maxkvar=",
+    "irradiance=",
+    "%pmpp=",
+    "effcurve=",
+    "p-tcurve=",
+    "XYcurve.",
+    "kvarmax=",
+    "state=",
+    "kw=-",
+    "limitcurrent=yes",
+    "LoadShape.",
+    "mult=(file=",
+    "useactual=yes",
+    "npts=",
+    "interval=0",
+    "hour=[",
+    "CNData.",
+    "TSData.",
+    "cncable=",
+    "tscable=",
+    "cncables=[",
+    "k=1",
+    "diacable=",
+    "tapelap=100",
+    "type=time",
+    "Set Hour=",
 ];
 
 fn mangle(text: &str, rng: &mut Rng) -> String {
@@ -1354,20 +1398,35 @@ fn random_garbage_never_panics() {
     }
 }
 
-/// The public OpenDSS feeders in `tests/data/feeders`, mangled: reading, compiling and
-/// solving never panic, and a solution that is returned is finite.
+/// The public OpenDSS feeders in `tests/data/feeders`, the DER feeder (`tests/data/der`:
+/// generators, PVSystem, Storage, XYcurves, load shapes) and the cable lines
+/// (`tests/data/cables`), mangled: reading, compiling and solving never panic, and a
+/// solution that is returned is finite.
 #[test]
 fn mangled_opendss_feeders_never_panic() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/feeders");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     let feeders = [
-        ("ieee13", "IEEE13Nodeckt.dss"),
-        ("ieee34-mod1", "ieee34Mod1.dss"),
-        ("ieee37", "ieee37.dss"),
-        ("ieee4-yy-bal", "4Bus-YY-Bal.DSS"),
-        ("ieee4-oyod-unbal", "4bus-OYOD-UnBal.dss"),
+        ("feeders/ieee13", "IEEE13Nodeckt.dss"),
+        ("feeders/ieee34-mod1", "ieee34Mod1.dss"),
+        ("feeders/ieee37", "ieee37.dss"),
+        ("feeders/ieee4-yy-bal", "4Bus-YY-Bal.DSS"),
+        ("feeders/ieee4-oyod-unbal", "4bus-OYOD-UnBal.dss"),
+        ("der", "der_feeder.dss"),
+        ("cables", "cables.dss"),
     ];
     let d = temp_dir("mangle-feeders");
-    std::fs::copy(root.join("IEEELineCodes.DSS"), d.join("IEEELineCodes.DSS")).unwrap();
+    std::fs::create_dir_all(d.join("feeders")).unwrap();
+    std::fs::copy(
+        root.join("feeders/IEEELineCodes.DSS"),
+        d.join("feeders/IEEELineCodes.DSS"),
+    )
+    .unwrap();
+    let copy_dir = |src: &Path, dst: &Path| {
+        std::fs::create_dir_all(dst).unwrap();
+        for e in std::fs::read_dir(src).unwrap().flatten() {
+            std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
+        }
+    };
     let mut rng = Rng(0xD1B5_4A32_D192_ED03);
     let rounds = std::env::var("DSS_FUZZ_ROUNDS")
         .ok()
@@ -1376,6 +1435,10 @@ fn mangled_opendss_feeders_never_panic() {
     let (mut solved, mut refused) = (0, 0);
     for round in 0..rounds {
         let (folder, master) = feeders[round % feeders.len()];
+        if folder == "der" {
+            // The DER feeder builds on IEEE 13 with fixed taps: that one intact.
+            copy_dir(&root.join("feeders/ieee13"), &d.join("feeders/ieee13"));
+        }
         let src = root.join(folder);
         let dst = d.join(folder);
         std::fs::create_dir_all(&dst).unwrap();

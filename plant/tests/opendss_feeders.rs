@@ -570,12 +570,12 @@ fn generator_delivers_constant_power() {
     let load = 1e6 - 600e3;
     assert!(source.re > load && source.re < load * 1.01, "{source}");
     let e = plant::dss::read_str(
-        &text("New Generator.g bus1=b model=3"),
+        &text("New Generator.g bus1=b model=6"),
         Path::new("gen.dss"),
     )
     .unwrap_err()
     .to_string();
-    assert!(e.contains("Generator.g") && e.contains("model 3"), "{e}");
+    assert!(e.contains("Generator.g") && e.contains("model 6"), "{e}");
 }
 
 /// RegControl remote sensing (`bus=`): sensing the regulator's own output node without
@@ -623,4 +623,74 @@ fn regcontrol_remote_bus() {
         msg.contains("RegControl.reg1") && msg.contains("nowhere"),
         "{msg}"
     );
+}
+
+/// CapControl `type=time` on IEEE 13's Cap1 against OpenDSS 0.14.5: each (solution time,
+/// ON/OFF hours, initial state) gives the state OpenDSS ends with after one `Solve`.
+#[test]
+fn capcontrol_time_of_day() {
+    let dir = feeder_dir("ieee13", true).unwrap();
+    // (Set command, ON h, OFF h, final state from open, final state from closed)
+    let cases = [
+        ("", 8, 20, false, false),
+        ("", 20, 8, false, true),
+        ("Set Hour=12", 8, 20, true, true),
+        ("Set Hour=12", 20, 8, false, false),
+        ("Set Hour=22", 8, 20, false, false),
+        ("Set Hour=22", 20, 8, true, true),
+        ("Set Time=(7 3599)", 8, 20, false, false),
+        ("Set Time=(7 3599)", 20, 8, false, true),
+        ("Set Time=(7 3601)", 8, 20, true, true),
+        ("Set Time=(7 3601)", 20, 8, false, false),
+        ("Set Hour=20", 8, 20, false, false),
+        ("Set Hour=20", 20, 8, true, true),
+    ];
+    for (set, on, off, from_open, from_closed) in cases {
+        for (initial, want) in [(0, from_open), (1, from_closed)] {
+            let text = format!(
+                "Redirect IEEE13Nodeckt.dss\n\
+                 New CapControl.cc capacitor=cap1 element=line.650632 type=time onsetting={on} offsetting={off} delay=1\n\
+                 Edit Capacitor.cap1 states=[{initial}]\n{set}\nSolve\n"
+            );
+            let s = plant::dss::read_str(&text, &dir.join("time.dss")).unwrap();
+            let mut pf = PowerFlow::new(&s.network).unwrap();
+            pf.solve().unwrap();
+            let states = pf.controlled_capacitor_states();
+            let (_, st) = states.iter().find(|(n, _)| n == "cap1").unwrap();
+            assert_eq!(st[0], want, "{set} ON {on} OFF {off} from {initial}");
+        }
+    }
+}
+
+/// The load shapes of the large feeders are kept with their loads, values as OpenDSS
+/// holds them (read from dss-python on the same masters): ckt24's `LS_PhaseC`
+/// (`mult=(file=...)`, `action=normalize`: 8760 hourly points, largest 1, point 1
+/// 0.482689597, point 4001 0.610488315) and the LV feeder's `Shape_17` (1440 points a
+/// minute apart, point 1 0.048, point 701 0.249, `UseActual` switched off by BatchEdit).
+#[test]
+fn large_feeders_keep_their_load_shapes() {
+    let read = |folder: &str, master: &str| {
+        let dir = feeder_dir(folder, false)?;
+        Some(plant::dss::read_file(&dir.join(master)).unwrap().network)
+    };
+    let Some(ckt24) = read("epri-ckt24", "master_ckt24.dss") else {
+        eprintln!("skipped: ../shared/feeders/epri-ckt24 not found");
+        return;
+    };
+    let s = ckt24.load_shape("ls_phasec").unwrap();
+    assert_eq!((s.p_mult.len(), s.interval_h), (8760, Some(1.0)));
+    assert_eq!((s.p_mult[0], s.p_mult[4000]), (0.482689597, 0.610488315));
+    assert_eq!(s.p_mult.iter().fold(0.0f64, |m, x| m.max(x.abs())), 1.0);
+    assert!(!s.use_actual);
+    let refs = ckt24.shapes_of("278071200").unwrap();
+    assert_eq!(refs.yearly.as_deref(), Some("ls_phasec"));
+    if let Some(lv) = read("ieee-lv-eu", "Master.dss") {
+        let s = lv.load_shape("shape_17").unwrap();
+        assert_eq!(s.p_mult.len(), 1440);
+        assert!((s.interval_h.unwrap() - 1.0 / 60.0).abs() < 1e-15);
+        assert_eq!((s.p_mult[0], s.p_mult[700]), (0.048, 0.249));
+        assert!(!s.use_actual);
+        // 55 defined (OpenDSS counts 56: its built-in `default` shape too).
+        assert_eq!(lv.load_shapes.len(), 55);
+    }
 }

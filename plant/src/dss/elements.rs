@@ -8,16 +8,20 @@
 //! values, source impedances from short-circuit levels) are computed in `finish`, at the
 //! end of the script.
 
+use super::der::{
+    PvSt, ShapeSt, StorageSt, XyCurveSt, LOADSHAPE_PROPS, PVSYSTEM_PROPS, STORAGE_PROPS,
+    XYCURVE_PROPS,
+};
 use super::geometry::{
-    spacing_conductors, GeometrySt, LineConductors, SpacingSt, WireSi, WireSt, GEOMETRY_PROPS,
-    SPACING_PROPS, WIREDATA_PROPS,
+    spacing_conductors, GeometrySt, LineConductors, SpacingSt, WireSi, WireSt, CNDATA_PROPS,
+    GEOMETRY_PROPS, SPACING_PROPS, TSDATA_PROPS, WIREDATA_PROPS,
 };
 use super::lex::{self, BusSpec, Token, Units};
 use super::line_constants::{kron_eliminate, line_impedances, EarthModel};
 use crate::linalg::RMat;
 use crate::network::{
-    CapControl, CapControlKind, Capacitor, Connection, Line, Load, LoadModel, MonitoredPhase,
-    RegControl, Transformer, Vsource, Winding,
+    CapControl, CapControlKind, Capacitor, Connection, Line, Load, LoadModel, LoadShapeRefs,
+    MonitoredPhase, RegControl, Transformer, Vsource, Winding,
 };
 use num_complex::Complex64;
 use std::f64::consts::PI;
@@ -40,7 +44,7 @@ pub(crate) enum PropErr {
     Unsupported(String),
 }
 
-type PResult = Result<(), PropErr>;
+pub(crate) type PResult = Result<(), PropErr>;
 
 fn f(t: &Token) -> Result<f64, PropErr> {
     lex::scalar(&t.value, t.grouped).map_err(PropErr::Bad)
@@ -128,6 +132,18 @@ pub(crate) enum Class {
     LineGeometry,
     /// `LineSpacing`.
     LineSpacing,
+    /// `CNData`: a concentric-neutral cable.
+    CnData,
+    /// `TSData`: a tape-shielded cable.
+    TsData,
+    /// `PVSystem` (snapshot: a constant-power or current-limited source).
+    PvSystem,
+    /// `Storage` (snapshot: a constant-power source or sink by its state).
+    Storage,
+    /// `XYcurve` (PVSystem efficiency and power-temperature curves).
+    XyCurve,
+    /// `LoadShape`: kept in the network for time series; `UseActual` acts in snapshot.
+    LoadShape,
     /// A class accepted and ignored (no effect on a snapshot): its display name.
     Ignored(&'static str),
 }
@@ -135,18 +151,14 @@ pub(crate) enum Class {
 const IGNORED: &[(&str, &str)] = &[
     ("energymeter", "EnergyMeter"),
     ("monitor", "Monitor"),
-    ("loadshape", "LoadShape"),
     ("growthshape", "GrowthShape"),
     ("tcc_curve", "TCC_Curve"),
     ("spectrum", "Spectrum"),
-    ("xycurve", "XYcurve"),
     ("tshape", "TShape"),
     ("priceshape", "PriceShape"),
-    ("cndata", "CNData"),
     ("fuse", "Fuse"),
     ("recloser", "Recloser"),
     ("relay", "Relay"),
-    ("tsdata", "TSData"),
 ];
 
 const LINECODE_PROPS: &[&str] = &[
@@ -598,6 +610,12 @@ impl Class {
             "reactor" => Class::Reactor,
             "linegeometry" => Class::LineGeometry,
             "linespacing" => Class::LineSpacing,
+            "cndata" => Class::CnData,
+            "tsdata" => Class::TsData,
+            "pvsystem" => Class::PvSystem,
+            "storage" => Class::Storage,
+            "xycurve" => Class::XyCurve,
+            "loadshape" => Class::LoadShape,
             _ => {
                 return IGNORED
                     .iter()
@@ -624,6 +642,12 @@ impl Class {
             Class::Reactor => "Reactor",
             Class::LineGeometry => "LineGeometry",
             Class::LineSpacing => "LineSpacing",
+            Class::CnData => "CNData",
+            Class::TsData => "TSData",
+            Class::PvSystem => "PVSystem",
+            Class::Storage => "Storage",
+            Class::XyCurve => "XYcurve",
+            Class::LoadShape => "LoadShape",
             Class::Ignored(n) => n,
         }
     }
@@ -645,6 +669,12 @@ impl Class {
             Class::Reactor => REACTOR_PROPS,
             Class::LineGeometry => GEOMETRY_PROPS,
             Class::LineSpacing => SPACING_PROPS,
+            Class::CnData => CNDATA_PROPS,
+            Class::TsData => TSDATA_PROPS,
+            Class::PvSystem => PVSYSTEM_PROPS,
+            Class::Storage => STORAGE_PROPS,
+            Class::XyCurve => XYCURVE_PROPS,
+            Class::LoadShape => LOADSHAPE_PROPS,
             Class::Ignored(_) => &[],
         }
     }
@@ -659,13 +689,13 @@ impl Class {
                 | Class::WireData
                 | Class::LineGeometry
                 | Class::LineSpacing
-                | Class::Ignored("CNData")
-                | Class::Ignored("TSData")
-                | Class::Ignored("LoadShape")
+                | Class::CnData
+                | Class::TsData
+                | Class::LoadShape
+                | Class::XyCurve
                 | Class::Ignored("GrowthShape")
                 | Class::Ignored("TCC_Curve")
                 | Class::Ignored("Spectrum")
-                | Class::Ignored("XYcurve")
                 | Class::Ignored("TShape")
                 | Class::Ignored("PriceShape")
         )
@@ -880,8 +910,14 @@ pub(crate) struct LineSt {
     /// `spacing=` and `wires=`, while the impedances come from them.
     spacing: Option<SpacingSt>,
     wires: Option<Vec<WireSi>>,
+    /// `cncables=`/`tscables=` of a spacing line: the phase cables (`wires=` then gives
+    /// the bare neutrals after them).
+    cables: Option<Vec<WireSi>>,
     /// Earth model: the default in force when the line was created, or `earthmodel=`.
     pub(crate) earth_model: EarthModel,
+    /// A geometry line's earth model: the geometry's, not the line's (`earthmodel=`
+    /// has no effect on it in OpenDSS).
+    geometry_earth: Option<EarthModel>,
     /// Earth resistivity for spacing lines, ohm-m (geometry lines use 100, as OpenDSS).
     rho_ohm_m: f64,
 }
@@ -908,7 +944,9 @@ impl LineSt {
             geometry: None,
             spacing: None,
             wires: None,
+            cables: None,
             earth_model: EarthModel::Deri,
+            geometry_earth: None,
             rho_ohm_m: 100.0,
         }
     }
@@ -929,13 +967,15 @@ impl LineSt {
 
     /// `geometry=`: the line's impedances come from these conductors; its phases are
     /// the geometry's (its conductors, or its phases when reduced).
-    pub(crate) fn set_geometry(&mut self, g: LineConductors) {
+    pub(crate) fn set_geometry(&mut self, g: LineConductors, earth: EarthModel) {
+        self.geometry_earth = Some(earth);
         self.phases = g.line_phases();
         self.mats = None;
         self.linecode = None;
         self.units_convert = 1.0;
         self.spacing = None;
         self.wires = None;
+        self.cables = None;
         self.geometry = Some(g);
     }
 
@@ -949,10 +989,17 @@ impl LineSt {
         self.spacing = Some(s);
     }
 
-    /// `wires=`: the wires of a spacing line, in conductor order.
+    /// `wires=`: the wires of a spacing line, in conductor order (after the cables when
+    /// `cncables=`/`tscables=` gave them).
     pub(crate) fn set_wires(&mut self, w: Vec<WireSi>) {
         self.geometry = None;
         self.wires = Some(w);
+    }
+
+    /// `cncables=`/`tscables=`: the phase cables of a spacing line.
+    pub(crate) fn set_cables(&mut self, w: Vec<WireSi>) {
+        self.geometry = None;
+        self.cables = Some(w);
     }
 
     fn effective_seq(&self) -> Seq {
@@ -1079,11 +1126,6 @@ impl LineSt {
                     None => self.units_convert * lex::convert(prev, u),
                 };
             }
-            "cncables" | "tscables" => {
-                return Err(PropErr::Unsupported(format!(
-                    "cable line impedances (`{prop}`: CNData/TSData)"
-                )))
-            }
             "earthmodel" => {
                 self.earth_model = EarthModel::parse(&t.value)
                     .ok_or_else(|| PropErr::Bad("expected carson, fullcarson or deri".into()))?;
@@ -1107,7 +1149,11 @@ impl LineSt {
     /// Per-metre R, X (at the base frequency) and C from the line's conductors, when its
     /// impedances come from a geometry or a spacing.
     fn conductor_mats(&self) -> Result<Option<(RMat, RMat, RMat)>, String> {
-        let (lc, rho) = match (&self.geometry, &self.spacing, &self.wires) {
+        let all: Option<Vec<WireSi>> = match (&self.cables, &self.wires) {
+            (Some(c), w) => Some(c.iter().chain(w.iter().flatten()).copied().collect()),
+            (None, w) => w.clone(),
+        };
+        let (lc, rho) = match (&self.geometry, &self.spacing, &all) {
             (Some(g), _, _) => (g.clone(), 100.0),
             (None, Some(s), Some(w)) => (spacing_conductors(s, w)?, self.rho_ohm_m),
             (None, Some(_), None) => return Err("spacing= without wires=".into()),
@@ -1121,7 +1167,11 @@ impl LineSt {
             ));
         }
         let f = self.base_freq;
-        let (z, yc) = line_impedances(&lc.conds, lc.nphases, lc.reduce, f, rho, self.earth_model)?;
+        let earth = match (&self.geometry, self.geometry_earth) {
+            (Some(_), Some(e)) => e,
+            _ => self.earth_model,
+        };
+        let (z, yc) = line_impedances(&lc.conds, lc.nphases, lc.reduce, f, rho, earth)?;
         let n = z.n();
         let (mut r, mut x, mut c) = (RMat::zeros(n), RMat::zeros(n), RMat::zeros(n));
         for i in 0..n {
@@ -1351,10 +1401,20 @@ impl ReactorSt {
     }
 }
 
-/// A generator in its snapshot forms: model 1, constant P and Q (kvar given, or from
-/// pf), and model 2, constant impedance. It enters the network as a load of negative
-/// power named `generator.<name>` ([`LoadModel::GeneratorPq`] for model 1, with
-/// OpenDSS's generator `vminpu`/`vmaxpu` defaults 0.9 and 1.1).
+/// A generator in its snapshot forms, as OpenDSS 0.14.5 computes them (each checked there
+/// with dss-python). It enters the network as a load of negative power named
+/// `generator.<name>`, with OpenDSS's generator `vminpu`/`vmaxpu` defaults 0.9 and 1.1:
+///
+/// - model 1 constant P and Q ([`LoadModel::GeneratorPq`]), 2 constant impedance;
+/// - model 3 constant P and |V| (`Vpu`) with Q within `[Minkvar, Maxkvar]`
+///   ([`LoadModel::GeneratorPv`]);
+/// - model 4 constant P with fixed Q, 5 constant P with Q as a fixed reactance (load
+///   models 6 and 7 without their `vlowpu` region);
+/// - model 7 current-limited constant P and Q ([`LoadModel::LimitedCurrent`]).
+///
+/// Q is held as a power factor, as OpenDSS holds it: `kvar=` sets
+/// `pf = kW / hypot(kW, kvar)` with the sign of kvar, and a later `kW=` keeps that pf.
+/// `kW=`, `pf=` and `kvar=` also reset `Maxkvar = 2 kvar` and `Minkvar = -Maxkvar`.
 #[derive(Debug, Clone)]
 pub(crate) struct GenSt {
     bus1: Option<BusSpec>,
@@ -1363,38 +1423,65 @@ pub(crate) struct GenSt {
     kv: f64,
     kw: f64,
     pf: f64,
-    kvar: f64,
-    kvar_given: bool,
+    /// kvar given with kW = 0 (no power factor to hold it).
+    kvar_alone: Option<f64>,
     model: u8,
     vminpu: f64,
     vmaxpu: f64,
+    vpu: f64,
+    kvar_max: f64,
+    kvar_min: f64,
     enabled: bool,
+    pub(crate) shapes: LoadShapeRefs,
 }
 
 impl GenSt {
     fn new() -> Self {
-        Self {
+        let mut g = Self {
             bus1: None,
             phases: 3,
             conn: Connection::Wye,
             kv: 12.47,
             kw: 1000.0,
             pf: 0.88,
-            kvar: 0.0,
-            kvar_given: false,
+            kvar_alone: None,
             model: 1,
             vminpu: 0.9,
             vmaxpu: 1.1,
+            vpu: 1.0,
+            kvar_max: 0.0,
+            kvar_min: 0.0,
             enabled: true,
-        }
+            shapes: LoadShapeRefs::default(),
+        };
+        g.sync_kvar_limits();
+        g
     }
 
-    fn apply(&mut self, prop: &str, t: &Token) -> PResult {
+    /// Present kvar (delivered).
+    fn kvar(&self) -> f64 {
+        self.kvar_alone
+            .unwrap_or_else(|| LoadSt::kvar_of(self.kw, self.pf))
+    }
+
+    /// OpenDSS's `SyncUpPowerQuantities`: `Maxkvar = 2 kvar` (signed), `Minkvar = -Maxkvar`.
+    fn sync_kvar_limits(&mut self) {
+        self.kvar_max = 2.0 * self.kvar();
+        self.kvar_min = -self.kvar_max;
+    }
+
+    fn apply(&mut self, prop: &str, t: &Token, warns: &mut Vec<String>) -> PResult {
         match prop {
             "phases" => self.phases = count(t, 1, MAX_PHASES)?,
             "bus1" => self.bus1 = Some(busv(t)?),
             "kv" => self.kv = positive(t)?,
-            "kw" => self.kw = f(t)?,
+            "kw" => {
+                self.kw = f(t)?;
+                if self.kw != 0.0 {
+                    self.kvar_alone = None;
+                }
+                self.sync_kvar_limits();
+            }
             "pf" => {
                 let v = f(t)?;
                 if v == 0.0 || v.abs() > 1.0 {
@@ -1403,41 +1490,59 @@ impl GenSt {
                     ));
                 }
                 self.pf = v;
-                self.kvar_given = false;
+                self.kvar_alone = None;
+                self.sync_kvar_limits();
             }
             "kvar" => {
-                self.kvar = f(t)?;
-                self.kvar_given = true;
+                let q = f(t)?;
+                let s = self.kw.hypot(q);
+                if self.kw == 0.0 {
+                    self.kvar_alone = Some(q);
+                } else {
+                    self.kvar_alone = None;
+                    self.pf = if s > 0.0 { self.kw.abs() / s } else { 1.0 };
+                    if q < 0.0 {
+                        self.pf = -self.pf;
+                    }
+                }
+                self.sync_kvar_limits();
             }
             "model" => {
                 self.model = match lex::int(&t.value).map_err(PropErr::Bad)? {
-                    1 => 1,
-                    2 => 2,
-                    m @ 3..=7 => {
-                        return Err(PropErr::Unsupported(format!(
-                            "generator model {m} (supported: 1 constant PQ, 2 constant Z)"
-                        )))
+                    m @ (1..=5 | 7) => m as u8,
+                    6 => {
+                        return Err(PropErr::Unsupported(
+                            "generator model 6 (a user-written model)".into(),
+                        ))
                     }
                     _ => return Err(PropErr::Bad("generator models are 1 to 7".into())),
                 }
             }
             "vminpu" => self.vminpu = f(t)?,
             "vmaxpu" => self.vmaxpu = f(t)?,
+            "vpu" => self.vpu = positive(t)?,
+            "maxkvar" => self.kvar_max = f(t)?,
+            "minkvar" => self.kvar_min = f(t)?,
             "conn" => self.conn = conn(t)?,
-            "status" | "dispmode" | "forceon" | "usermodel" | "shaftmodel" | "dynamiceq" => {
+            "status" | "dispmode" | "forceon" | "usermodel" | "shaftmodel" | "dynamiceq"
+            | "balanced" => {
                 let v = t.value.trim().to_ascii_lowercase();
                 let harmless = match prop {
                     "status" => v.starts_with('v'),
                     "dispmode" => v.starts_with('d'),
-                    "forceon" => !lex::boolean(&v).unwrap_or(true),
+                    "forceon" | "balanced" => !lex::boolean(&v).unwrap_or(true),
                     _ => v.is_empty(),
                 };
                 if !harmless {
                     return Err(PropErr::Unsupported(format!("generator `{prop}={v}`")));
                 }
             }
+            "usefuel" if lex::boolean(&t.value).unwrap_or(false) => {
+                warns.push("UseFuel=yes has no effect on a snapshot; ignored".into());
+            }
             "enabled" => self.enabled = flag(t)?,
-            // Shapes, ratings, machine and fuel data: no effect on a snapshot.
+            // Shapes (recorded by the reader), ratings, machine and fuel data: no effect
+            // on a snapshot.
             _ => {}
         }
         Ok(())
@@ -1454,11 +1559,7 @@ impl GenSt {
         if extra {
             warns.push("more nodes than conductors in bus1; extra nodes ignored".into());
         }
-        let kvar = if self.kvar_given {
-            self.kvar
-        } else {
-            LoadSt::kvar_of(self.kw, self.pf)
-        };
+        let kvar = self.kvar();
         if !(self.kw.is_finite() && kvar.is_finite()) {
             return Err("kW/kvar are not finite".into());
         }
@@ -1470,10 +1571,17 @@ impl GenSt {
             kv: self.kv,
             p_w: -self.kw * 1e3,
             q_var: -kvar * 1e3,
-            model: if self.model == 1 {
-                LoadModel::GeneratorPq
-            } else {
-                LoadModel::ConstantZ
+            model: match self.model {
+                1 => LoadModel::GeneratorPq,
+                2 => LoadModel::ConstantZ,
+                3 => LoadModel::GeneratorPv {
+                    vpu: self.vpu,
+                    qmax_var: self.kvar_max * 1e3,
+                    qmin_var: self.kvar_min * 1e3,
+                },
+                4 => LoadModel::FixedQ,
+                5 => LoadModel::FixedQz,
+                _ => LoadModel::LimitedCurrent { flip_q: true },
             },
             vminpu: self.vminpu,
             vmaxpu: self.vmaxpu,
@@ -1523,6 +1631,7 @@ pub(crate) struct LoadSt {
     rneut: f64,
     pub(crate) fixed: bool,
     enabled: bool,
+    pub(crate) shapes: LoadShapeRefs,
 }
 
 impl LoadSt {
@@ -1552,9 +1661,24 @@ impl LoadSt {
             rneut: -1.0,
             fixed: false,
             enabled: true,
+            shapes: LoadShapeRefs::default(),
         };
         s.end_edit();
         s
+    }
+
+    /// OpenDSS's `SetkWkvar`, called when the load is given a shape with `UseActual=yes`:
+    /// kW is the shape's peak; kvar the shape's Q at that point when the load is specified
+    /// by kW and kvar, else it follows the load's power factor (both measured in
+    /// OpenDSS 0.14.5: `kw=100 kvar=10 yearly=s` gives 80 kW, 20 kvar for
+    /// `mult=[50 80 20] qmult=[10 20 30]`; `kw=100 pf=0.8` gives 80 kW, 60 kvar).
+    pub(crate) fn set_from_shape(&mut self, p_kw: f64, q_kvar: f64) {
+        self.kw = p_kw;
+        if self.spec == LoadSpec::KwKvar {
+            self.kvar = q_kvar;
+        } else {
+            self.spec = LoadSpec::KwPf;
+        }
     }
 
     fn kvar_of(kw: f64, pf: f64) -> f64 {
@@ -1955,11 +2079,7 @@ impl CapCtrlSt {
                         self.pf_off = 1.05;
                         CapControlKind::PowerFactor
                     }
-                    Some(b't') => {
-                        return Err(PropErr::Unsupported(
-                            "time-of-day capacitor control (type=time)".into(),
-                        ))
-                    }
+                    Some(b't') => CapControlKind::Time,
                     _ => {
                         return Err(PropErr::Bad(
                             "expected current, voltage, kvar, pf or time".into(),
@@ -2783,6 +2903,10 @@ pub(crate) enum State {
     Reactor(Box<ReactorSt>),
     Geometry(Box<GeometrySt>),
     Spacing(Box<SpacingSt>),
+    Pv(Box<PvSt>),
+    Storage(Box<StorageSt>),
+    XyCurve(Box<XyCurveSt>),
+    Shape(Box<ShapeSt>),
     /// An element of an ignored class.
     Ignored,
     /// Placeholder while the element is being edited.
@@ -2807,6 +2931,12 @@ impl State {
             Class::Reactor => State::Reactor(Box::new(ReactorSt::new(base_freq))),
             Class::LineGeometry => State::Geometry(Box::new(GeometrySt::new())),
             Class::LineSpacing => State::Spacing(Box::new(SpacingSt::new())),
+            Class::CnData => State::Wire(Box::new(WireSt::new_cn())),
+            Class::TsData => State::Wire(Box::new(WireSt::new_ts())),
+            Class::PvSystem => State::Pv(Box::new(PvSt::new())),
+            Class::Storage => State::Storage(Box::new(StorageSt::new())),
+            Class::XyCurve => State::XyCurve(Box::new(XyCurveSt::new())),
+            Class::LoadShape => State::Shape(Box::new(ShapeSt::new())),
             Class::Ignored(_) => State::Ignored,
         }
     }
@@ -2822,12 +2952,16 @@ impl State {
             State::Transformer(s) => s.apply(prop, t, warns),
             State::RegControl(s) => s.apply(prop, t, warns),
             State::CapControl(s) => s.apply(prop, t),
-            State::Generator(s) => s.apply(prop, t),
+            State::Generator(s) => s.apply(prop, t, warns),
             State::Vsource(s) => s.apply(prop, t),
             State::Wire(s) => s.apply(prop, t),
             State::Reactor(s) => s.apply(prop, t),
             State::Geometry(s) => s.apply(prop, t),
             State::Spacing(s) => s.apply(prop, t),
+            State::Pv(s) => s.apply(prop, t),
+            State::Storage(s) => s.apply(prop, t),
+            State::XyCurve(s) => s.apply(prop, t),
+            State::Shape(s) => s.apply(prop, t),
             State::Ignored | State::Taken => Ok(()),
         }
     }
@@ -2853,7 +2987,11 @@ impl State {
             State::Generator(s) => s.enabled = on,
             State::Vsource(s) => s.enabled = on,
             State::Reactor(s) => s.enabled = on,
+            State::Pv(s) => s.set_enabled(on),
+            State::Storage(s) => s.set_enabled(on),
             State::LineCode(_)
+            | State::XyCurve(_)
+            | State::Shape(_)
             | State::Wire(_)
             | State::Geometry(_)
             | State::Spacing(_)
@@ -2886,6 +3024,8 @@ pub(crate) fn finish(
         State::Vsource(s) => s.finish(name).map(Finished::Vsource),
         State::Reactor(s) => s.finish(name, warns).map(Finished::Line),
         State::Generator(s) => s.finish(name, warns).map(Finished::Load),
+        State::Pv(s) => s.finish(name, warns).map(Finished::Load),
+        State::Storage(s) => s.finish(name, warns).map(Finished::Load),
         _ => return None,
     })
 }

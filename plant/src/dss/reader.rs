@@ -7,7 +7,7 @@ use super::geometry;
 use super::lex::{self, Token};
 use super::line_constants::EarthModel;
 use super::{DssError, DssScript, DssWarning};
-use crate::network::{ControlMode, Network, Options};
+use crate::network::{ControlMode, LoadShapeRefs, Network, Options};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -96,6 +96,9 @@ const SET_OPTIONS: &[&str] = &[
     "algorithm",
     "earthmodel",
     "miniterations",
+    "hour",
+    "sec",
+    "time",
 ];
 
 /// `Set` options with no effect on a snapshot solution: accepted with a warning.
@@ -127,9 +130,6 @@ const SET_IGNORED: &[&str] = &[
     "trapezoidal",
     "number",
     "stepsize",
-    "hour",
-    "sec",
-    "time",
     "year",
     "loadshapeclass",
     "defaultdaily",
@@ -181,6 +181,8 @@ pub(crate) struct Reader {
     bus_coords: HashMap<String, (f64, f64)>,
     /// `Set EarthModel`: the earth model new lines get.
     earth_model: EarthModel,
+    /// The earth model of each line geometry, fixed at its first use by a line.
+    geometry_earth: std::cell::RefCell<HashMap<String, EarthModel>>,
     calc_vbases: bool,
     solves: usize,
     warnings: Vec<DssWarning>,
@@ -235,6 +237,7 @@ impl Reader {
             bus_kv_base: HashMap::new(),
             bus_coords: HashMap::new(),
             earth_model: EarthModel::Deri,
+            geometry_earth: Default::default(),
             calc_vbases: false,
             solves: 0,
             warnings: Vec::new(),
@@ -552,9 +555,6 @@ impl Reader {
                             "Fuse" | "Recloser" | "Relay" => format!(
                                 "{n}.{name} read, not acting: protection does not operate in a power flow"
                             ),
-                            "CNData" | "TSData" => format!(
-                                "{n}.{name} read; lines using cable data are not supported"
-                            ),
                             _ => format!("{n}.{name} ignored: no effect on a snapshot power flow"),
                         },
                     );
@@ -685,7 +685,8 @@ impl Reader {
                         *state = self.elems[o].state.clone();
                     }
                 }
-                "geometry" | "spacing" | "wires" | "wire"
+                "geometry" | "spacing" | "wires" | "wire" | "cncable" | "tscable" | "cncables"
+                | "tscables"
                     if matches!(class, Class::Line | Class::LineGeometry) =>
                 {
                     self.conductor_prop(state, prop, tok, loc, &element)?;
@@ -699,6 +700,49 @@ impl Reader {
                     if let State::Transformer(x) = state {
                         x.fetch_code(&found);
                     }
+                }
+                "daily" | "yearly" | "duty"
+                    if matches!(
+                        class,
+                        Class::Load | Class::Generator | Class::PvSystem | Class::Storage
+                    ) =>
+                {
+                    self.shape_ref(state, prop, &lower(&tok.value), &mut warns);
+                }
+                "effcurve" | "p-tcurve" if class == Class::PvSystem => {
+                    let name = lower(&tok.value);
+                    let curve = if name.is_empty() {
+                        None
+                    } else {
+                        match self.object_state(Class::XyCurve, &name, loc)? {
+                            State::XyCurve(c) => Some(
+                                c.points()
+                                    .map_err(|r| bad(format!("XYcurve.{name}: {r}")))?,
+                            ),
+                            _ => return Err(bad("not an XYcurve".into())),
+                        }
+                    };
+                    if let State::Pv(pv) = state {
+                        pv.set_curve(prop == "effcurve", curve);
+                    }
+                }
+                "mult" | "pmult" | "qmult" | "hour" if class == Class::LoadShape => {
+                    let v = self.shape_values(tok, loc, &element, prop)?;
+                    if let State::Shape(sh) = state {
+                        match prop {
+                            "qmult" => sh.q = Some(v),
+                            "hour" => sh.hours = v,
+                            _ => sh.p = v,
+                        }
+                    }
+                }
+                "csvfile" | "sngfile" | "dblfile" | "pqcsvfile" if class == Class::LoadShape => {
+                    return Err(DssError::Unsupported {
+                        file: loc.file.clone(),
+                        line: loc.line,
+                        element: element.clone(),
+                        what: format!("LoadShape `{prop}` (use mult=(file=...))"),
+                    });
                 }
                 "linecode" if class == Class::Line => {
                     let code = lower(&tok.value);
@@ -749,6 +793,107 @@ impl Reader {
         Ok(())
     }
 
+    /// `daily=`, `yearly=`, `duty=` of a load, generator, PVSystem or storage element: the
+    /// name is kept with the element; a load given a shape with `UseActual=yes` takes the
+    /// shape's peak kW (and kvar) now, as OpenDSS does when the property is set.
+    fn shape_ref(&self, state: &mut State, prop: &str, name: &str, warns: &mut Vec<String>) {
+        let refs = match state {
+            State::Load(l) => &mut l.shapes,
+            State::Generator(g) => &mut g.shapes,
+            State::Pv(p) => p.shapes_mut(),
+            State::Storage(s) => s.shapes_mut(),
+            _ => return,
+        };
+        let slot = match prop {
+            "daily" => &mut refs.daily,
+            "yearly" => &mut refs.yearly,
+            _ => &mut refs.duty,
+        };
+        if name.is_empty() {
+            *slot = None;
+            return;
+        }
+        *slot = Some(name.to_string());
+        match self.index.get(&(Class::LoadShape, name.to_string())) {
+            None => warns.push(format!("{prop} load shape `{name}` is not defined")),
+            Some(&i) => {
+                if let (State::Shape(sh), State::Load(l)) = (&self.elems[i].state, state) {
+                    if sh.use_actual() {
+                        let (p, q) = sh.max_p_and_q(name);
+                        l.set_from_shape(p, q);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The values of a load shape's `mult`, `qmult` or `hour`: an array, or
+    /// `(file=name)` (one value a line, the first on the line), `(sngfile=name)` or
+    /// `(dblfile=name)` (32- or 64-bit little-endian floats).
+    fn shape_values(
+        &mut self,
+        tok: &Token,
+        loc: &Loc,
+        element: &str,
+        prop: &'static str,
+    ) -> Result<Vec<f64>, DssError> {
+        let bad = |reason: String| bad_value(loc, element, prop, tok, reason);
+        let v = tok.value.trim();
+        let lv = v.to_ascii_lowercase();
+        let kind = ["file", "sngfile", "dblfile"].into_iter().find_map(|k| {
+            let rest = lv.strip_prefix(k)?.trim_start();
+            rest.starts_with('=').then_some(k)
+        });
+        let Some(kind) = kind else {
+            return lex::nums(v).map_err(bad);
+        };
+        let eq = v.find('=').unwrap_or(0);
+        let fname = v[eq + 1..].trim().trim_matches(|c| c == '"' || c == '\'');
+        let path = self.resolve(fname, loc)?;
+        let io = |e: std::io::Error| DssError::File {
+            file: loc.file.clone(),
+            line: loc.line,
+            path: path.clone(),
+            reason: e.to_string(),
+        };
+        let bytes = std::fs::read(&path).map_err(io)?;
+        let width = match kind {
+            "sngfile" => 4,
+            "dblfile" => 8,
+            _ => 0,
+        };
+        if width > 0 {
+            if bytes.len() % width != 0 {
+                return Err(bad(format!(
+                    "{}: {} bytes is not a whole number of {width}-byte values",
+                    path.display(),
+                    bytes.len()
+                )));
+            }
+            return Ok(bytes
+                .chunks_exact(width)
+                .map(|c| match c.try_into() {
+                    Ok(b4) if width == 4 => f32::from_le_bytes(b4) as f64,
+                    _ => f64::from_le_bytes(c.try_into().unwrap_or([0; 8])),
+                })
+                .collect());
+        }
+        let text = String::from_utf8_lossy(&bytes);
+        let mut out = Vec::new();
+        for (k, line) in text.lines().enumerate() {
+            let Some(first) = line
+                .split(|c: char| c.is_whitespace() || c == ',')
+                .find(|w| !w.is_empty())
+            else {
+                continue;
+            };
+            let x = lex::num(first)
+                .map_err(|r| bad(format!("{} line {}: `{first}`: {r}", path.display(), k + 1)))?;
+            out.push(x);
+        }
+        Ok(out)
+    }
+
     /// The state of the general object `class.name` (lower case) or an error naming it.
     fn object_state(&self, class: Class, name: &str, loc: &Loc) -> Result<&State, DssError> {
         self.index
@@ -776,12 +921,19 @@ impl Reader {
         if names.is_empty() {
             return Err(bad("a name is required".into()));
         }
+        let data_class = match prop {
+            "cncable" | "cncables" => Class::CnData,
+            "tscable" | "tscables" => Class::TsData,
+            _ => Class::WireData,
+        };
         let wires = || -> Result<Vec<geometry::WireSi>, DssError> {
             names
                 .iter()
-                .map(|n| match self.object_state(Class::WireData, n, loc)? {
-                    State::Wire(w) => w.si().map_err(|r| bad(format!("WireData.{n}: {r}"))),
-                    _ => Err(bad(format!("`{n}` is not a WireData"))),
+                .map(|n| match self.object_state(data_class, n, loc)? {
+                    State::Wire(w) => w
+                        .si()
+                        .map_err(|r| bad(format!("{}.{n}: {r}", data_class.name()))),
+                    _ => Err(bad(format!("`{n}` is not a {}", data_class.name()))),
                 })
                 .collect()
         };
@@ -797,13 +949,26 @@ impl Reader {
                         .map_err(|r| bad(format!("LineGeometry.{}: {r}", names[0])))?,
                     _ => return Err(bad("not a LineGeometry".into())),
                 };
-                l.set_geometry(g);
+                // OpenDSS computes a geometry's impedances once, under the earth model in
+                // force when a line first uses it, and a line's own `earthmodel=` does not
+                // change them (both measured in OpenDSS 0.14.5).
+                let earth = self
+                    .geometry_earth
+                    .borrow_mut()
+                    .entry(names[0].clone())
+                    .or_insert(self.earth_model)
+                    .to_owned();
+                l.set_geometry(g, earth);
             }
             (State::Line(l), "spacing") => l.set_spacing(spacing()?),
             (State::Line(l), "wires" | "wire") => l.set_wires(wires()?),
+            (State::Line(l), "cncables" | "tscables") => l.set_cables(wires()?),
             (State::Geometry(g), "spacing") => g.set_spacing(&spacing()?),
-            (State::Geometry(g), "wire" | "wires") => g
-                .set_wires(&wires()?, prop == "wires")
+            (
+                State::Geometry(g),
+                "wire" | "wires" | "cncable" | "tscable" | "cncables" | "tscables",
+            ) => g
+                .set_wires(&wires()?, prop.ends_with('s'))
                 .map_err(|e| match e {
                     elements::PropErr::Bad(r)
                     | elements::PropErr::Bus(r)
@@ -988,6 +1153,22 @@ impl Reader {
                 } else {
                     return Err(bad("expected static, event or off"));
                 };
+            }
+            // OpenDSS's solution time: `Hour` the whole hours, `Sec` the seconds into the
+            // hour, `Time=(h s)` both.
+            "hour" | "sec" | "time" => {
+                let vals = lex::nums(&tok.value).map_err(|e| bad(&e))?;
+                let (h0, s0) = (
+                    self.options.hour_h.trunc(),
+                    self.options.hour_h.fract() * 3600.0,
+                );
+                let (h, s) = match (opt, vals.as_slice()) {
+                    ("hour", [h]) => (h.trunc(), s0),
+                    ("sec", [s]) => (h0, *s),
+                    ("time", [h, s]) => (h.trunc(), *s),
+                    _ => return Err(bad("expected a number (Time: hour and seconds)")),
+                };
+                self.options.hour_h = h + s / 3600.0;
             }
             "maxcontroliter" => self.options.max_control_iter = count()?,
             "maxiterations" | "maxiter" => self.options.max_iter = count()?,
@@ -1198,7 +1379,19 @@ impl Reader {
             if let Some(r) = elements::finish(&e.state, &e.name, &mut warns) {
                 match r.map_err(|m| invalid(e, m))? {
                     Finished::Line(l) => net.lines.push(l),
-                    Finished::Load(l) => net.loads.push(l),
+                    Finished::Load(l) => {
+                        let refs = match &e.state {
+                            State::Load(s) => Some(&s.shapes),
+                            State::Generator(s) => Some(&s.shapes),
+                            State::Pv(s) => Some(s.shapes()),
+                            State::Storage(s) => Some(s.shapes()),
+                            _ => None,
+                        };
+                        if let Some(r) = refs.filter(|r| **r != LoadShapeRefs::default()) {
+                            net.load_shape_refs.insert(l.name.clone(), r.clone());
+                        }
+                        net.loads.push(l)
+                    }
                     Finished::Capacitor(c) => net.capacitors.push(c),
                     Finished::Transformer(t) => net.transformers.push(t),
                     Finished::Vsource(v) => net.vsources.push(v),
@@ -1206,6 +1399,14 @@ impl Reader {
             }
             for w in warns.drain(..) {
                 out_warns.push((e.loc.clone(), format!("{}.{}: {w}", e.class.name(), e.name)));
+            }
+        }
+        for e in &self.elems {
+            if let State::Shape(sh) = &e.state {
+                net.load_shapes.push(sh.finish(&e.name, &mut warns));
+                for w in warns.drain(..) {
+                    out_warns.push((e.loc.clone(), format!("LoadShape.{}: {w}", e.name)));
+                }
             }
         }
         for e in &self.elems {
