@@ -110,8 +110,14 @@ fn the_iterated_plans_are_confirmed() {
         let rise = vuf["load_rise"].as_f64().unwrap();
         assert!(rise > 0.0 && rise < 0.1, "{rise}");
         for (t, (p, l)) in plant.iter().zip(&own).enumerate() {
-            assert!(*l <= 3.0 / (1.0 + rise) + 1e-12, "{limit} interval {t}: {l}");
-            assert!(*p <= l * 1.001, "{limit} interval {t}: plant {p} > plan's {l}");
+            assert!(
+                *l <= 3.0 / (1.0 + rise) + 1e-12,
+                "{limit} interval {t}: {l}"
+            );
+            assert!(
+                *p <= l * 1.001,
+                "{limit} interval {t}: plant {p} > plan's {l}"
+            );
         }
     }
 }

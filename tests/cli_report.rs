@@ -1,6 +1,7 @@
 //! End-to-end test of `report.html` and `fig6.svg` on one short `gfems run` (13:20-13:40
-//! of the default day: undervoltage and BESS overload episodes), every assertion on the
-//! same output so the suite pays for one run.
+//! of the default day planned without node voltages, `ems.voltage_in_plan = false`: an
+//! undervoltage episode, and BESS overload events), every assertion on the same output
+//! so the suite pays for one run.
 
 use std::process::Command;
 
@@ -24,12 +25,27 @@ fn column(csv: &str, name: &str) -> Vec<String> {
 fn report_answers_the_operators_questions() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("run");
+    // The default scenario beside its own, so that its relative paths hold.
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(repo.join("scenarios/default.toml"))
+        .unwrap()
+        .replace("[ems]\n", "[ems]\nvoltage_in_plan = false\n");
+    let scenario = repo.join("scenarios/default-no-voltage.toml.test");
+    std::fs::write(&scenario, text).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_gfems"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["run", "--window", "13:20-13:40", "--out"])
+        .args([
+            "run",
+            "--window",
+            "13:20-13:40",
+            "--scenario",
+            "scenarios/default-no-voltage.toml.test",
+            "--out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
+    let _ = std::fs::remove_file(&scenario);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     // Command line: the header names clean paths and the limit as on the command line;
@@ -111,9 +127,17 @@ fn report_answers_the_operators_questions() {
         "{}",
         uv_rows[0]
     );
+    // The inverter's overloads within its short-time allowance are events, not
+    // violations: the verdict lists them with the allowance left.
+    let events = std::fs::read_to_string(out.join("events.csv")).unwrap();
+    let overloads = column(&events, "kind")
+        .iter()
+        .filter(|k| *k == "overload")
+        .count();
+    assert!(overloads >= 1, "{events}");
     assert!(
-        eps.contains("BESS overload") && eps.contains("over its 667 kVA"),
-        "{eps}"
+        verdict.contains("overload") && verdict.contains("short-time overload left"),
+        "{verdict}"
     );
     // What was done, why, limits: the figures are there, with their units and limits.
     let done = between(&html, "id=\"done\"", "id=\"why\"");

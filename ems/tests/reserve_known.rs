@@ -140,6 +140,14 @@ fn flat_profiles_give_no_margin_and_a_ramp_its_half_span() {
     // Net load 60..40 in the first interval: the running sums of (N - 50) kW-steps are
     // 10, 15, 15, 10, 0 (the stored energy dips 15 kW x 1 min below the line); 40..60 in
     // the second: -10, -15, -15, -10, 0 (it rises as much above it).
-    assert!((v.soc_dip_kwh - 15.0 / 60.0).abs() < 1e-12, "{}", v.soc_dip_kwh);
-    assert!((v.soc_rise_kwh - 15.0 / 60.0).abs() < 1e-12, "{}", v.soc_rise_kwh);
+    assert!(
+        (v.soc_dip_kwh - 15.0 / 60.0).abs() < 1e-12,
+        "{}",
+        v.soc_dip_kwh
+    );
+    assert!(
+        (v.soc_rise_kwh - 15.0 / 60.0).abs() < 1e-12,
+        "{}",
+        v.soc_rise_kwh
+    );
 }
