@@ -806,7 +806,12 @@ impl RealTime {
                 })
                 .fold(f64::INFINITY, f64::min)
                 .max(0.0);
-            (pv_used + 3.0 * headroom).min(pv_rating_kw.max(pv_used))
+            // Nor more than the battery can store before its SOC limit: the plan's SOC at
+            // the interval's end leaves `room` to it.
+            let b = &self.da.problem.bess;
+            let room_kwh = (b.soc_max_pct - plan.soc_pct[1]).max(0.0) / 100.0 * b.e_kwh;
+            let soc_room_kw = room_kwh / (b.eta_charge * self.da.problem.dt_h());
+            (pv_used + (3.0 * headroom).min(soc_room_kw)).min(pv_rating_kw.max(pv_used))
         };
         self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
         let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
