@@ -486,6 +486,7 @@ pub fn run(c: RunConfig) -> Result<()> {
         plant_step_s: s.ems.plant_step_s,
         emt_window_s: s.ems.emt_window_s,
         s_phase_kva: s.bess.rating_kva / 3.0,
+        i_continuous_pu: s.bess.current_limit_pu,
         profiles,
         wall_s: t0.elapsed().as_secs_f64(),
         timing,

@@ -69,6 +69,39 @@ fn report_answers_the_operators_questions() {
     assert!(!summary.contains("/../"), "{summary}");
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
 
+    // summary.json lists every plant-checked limit with its worst step, where, when and
+    // margin, consistent with the summary's own extremes and violation counts.
+    let limits = s["limits"].as_array().unwrap();
+    let names: Vec<&str> = limits
+        .iter()
+        .map(|l| l["limit"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "vuf",
+            "voltage_min",
+            "voltage_max",
+            "loading",
+            "soc_min",
+            "soc_max"
+        ]
+    );
+    let vmin = &limits[1];
+    assert_eq!(vmin["worst"].as_f64(), s["v_min_pu"].as_f64());
+    assert!(
+        (vmin["margin"].as_f64().unwrap() - (s["v_min_pu"].as_f64().unwrap() - 0.95)).abs() < 1e-12
+    );
+    assert!(vmin["location"].as_str().unwrap().contains('.'), "{vmin}");
+    assert!(vmin["time"].as_str().unwrap().starts_with("2019-07-24T13:"));
+    let n_volt: u64 = limits[1..3]
+        .iter()
+        .map(|l| l["violations"].as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(n_volt), s["violations_by_kind"]["voltage"].as_u64());
+    assert_eq!(limits[0]["worst"].as_f64(), s["max_vuf_pct"].as_f64());
+    assert_eq!(limits[3]["worst"].as_f64(), s["i_max_pu"].as_f64());
+
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     // Operator's order.
     let pos = |id: &str| {

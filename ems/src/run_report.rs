@@ -157,6 +157,10 @@ pub struct Summary {
     /// The scheduler's margins at the end: unbalance-limit scale, rating scale, SOC
     /// margins (low, high, %).
     pub final_margins: [f64; 4],
+    /// Every limit the plant checked over the day (`vuf`, `voltage_min`, `voltage_max`,
+    /// `loading`, `soc_min`, `soc_max`): its worst step, where and when, and the margin.
+    #[serde(default)]
+    pub limits: Vec<PlantLimit>,
     /// The day-ahead plan's figures.
     pub day_ahead: DayAheadFigures,
     /// Wall time of this invocation, s (day-ahead plan, closed loop, outputs).
@@ -290,12 +294,143 @@ pub struct SummaryInputs<'a> {
     pub emt_window_s: f64,
     /// Per-phase rating, kVA.
     pub s_phase_kva: f64,
+    /// The inverter's continuous current limit, pu of its rated current.
+    pub i_continuous_pu: f64,
     /// Profiles by role.
     pub profiles: BTreeMap<String, String>,
     /// Wall time of this invocation, s.
     pub wall_s: f64,
     /// Timing.
     pub timing: Timing,
+}
+
+/// One limit the plant held the day to.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PlantLimit {
+    /// What (`vuf`, `voltage_min`, `voltage_max`, `loading`, `soc_min`, `soc_max`).
+    pub limit: String,
+    /// The limit, in `unit` (loading: the inverter's continuous current; above it within
+    /// the short-time allowance is an `overload` event, beyond it a violation).
+    pub limit_value: f64,
+    /// The worst step's value, in `unit`.
+    pub worst: f64,
+    /// Unit.
+    pub unit: String,
+    /// Where (node `bus.node`, `PCC`, `BESS inverter`, `battery`).
+    pub location: String,
+    /// The worst step's start (local ISO 8601).
+    pub time: String,
+    /// Limit minus worst, signed so that a negative margin is beyond the limit.
+    pub margin: f64,
+    /// Violations of this limit (plant steps and EMT windows).
+    pub violations: usize,
+}
+
+/// The plant's limits over the day from the steps (energised steps only).
+fn plant_limits(records: &[IntervalRecord], x: &SummaryInputs<'_>) -> Vec<PlantLimit> {
+    let lim = |name: &str, fallback: f64| {
+        x.da.confirmation
+            .checks
+            .iter()
+            .find(|c| c.limit == name)
+            .map_or(fallback, |c| c.limit_value)
+    };
+    let b = &x.da.problem.bess;
+    let steps: Vec<&crate::verify::StepRecord> = records
+        .iter()
+        .flat_map(|r| &r.steps)
+        .filter(|s| s.dark_s < x.plant_step_s)
+        .collect();
+    // Violations of a kind, against one of its limits when given.
+    let count = |kind: ViolationKind, limit: Option<f64>| {
+        records
+            .iter()
+            .flat_map(|r| &r.violations)
+            .filter(|v| v.kind == kind && limit.is_none_or(|l| (v.limit - l).abs() < 1e-9))
+            .count()
+    };
+    type Get<'a> = &'a dyn Fn(&crate::verify::StepRecord) -> (f64, String);
+    let worst = |f: Get<'_>, max: bool| {
+        steps
+            .iter()
+            .map(|s| {
+                let (v, at) = f(s);
+                (v, at, s.time.clone())
+            })
+            .fold(None::<(f64, String, String)>, |a, b| match a {
+                Some(a) if (max && a.0 >= b.0) || (!max && a.0 <= b.0) => Some(a),
+                _ => Some(b),
+            })
+            .unwrap_or((f64::NAN, String::new(), String::new()))
+    };
+    let mut out = Vec::new();
+    let mut add = |limit: &str,
+                   value: f64,
+                   unit: &str,
+                   (w, at, time): (f64, String, String),
+                   upper: bool,
+                   n: usize| {
+        out.push(PlantLimit {
+            limit: limit.into(),
+            limit_value: value,
+            worst: w,
+            unit: unit.into(),
+            location: at,
+            time,
+            margin: if upper { value - w } else { w - value },
+            violations: n,
+        })
+    };
+    let (v_lo, v_hi) = (lim("voltage_min", 0.95), lim("voltage_max", 1.05));
+    add(
+        "vuf",
+        x.da.vuf_limit_pct,
+        "%",
+        worst(&|s| (s.vuf_pct, "PCC".into()), true),
+        true,
+        count(ViolationKind::Vuf, None),
+    );
+    add(
+        "voltage_min",
+        v_lo,
+        "pu",
+        worst(&|s| (s.v_min_pu, s.v_min_node.clone()), false),
+        false,
+        count(ViolationKind::Voltage, Some(v_lo)),
+    );
+    add(
+        "voltage_max",
+        v_hi,
+        "pu",
+        worst(&|s| (s.v_max_pu, s.v_max_node.clone()), true),
+        true,
+        count(ViolationKind::Voltage, Some(v_hi)),
+    );
+    add(
+        "loading",
+        x.i_continuous_pu,
+        "pu",
+        worst(&|s| (s.i_max_pu, "BESS inverter".into()), true),
+        true,
+        count(ViolationKind::Loading, None),
+    );
+    add(
+        "soc_min",
+        b.soc_min_pct,
+        "%",
+        worst(&|s| (s.soc_pct, "battery".into()), false),
+        false,
+        count(ViolationKind::Soc, Some(b.soc_min_pct)),
+    );
+    add(
+        "soc_max",
+        b.soc_max_pct,
+        "%",
+        worst(&|s| (s.soc_pct, "battery".into()), true),
+        true,
+        count(ViolationKind::Soc, Some(b.soc_max_pct)),
+    );
+    out
 }
 
 /// The summary of a closed-loop day.
@@ -385,6 +520,7 @@ pub fn summarize(records: &[IntervalRecord], x: &SummaryInputs<'_>) -> Summary {
             .iter()
             .filter(|r| r.dispatch.status == crate::problem::PlanStatus::WithSlack)
             .count(),
+        limits: plant_limits(records, x),
         final_margins: s.map_or([1.0, 1.0, 0.0, 0.0], |s| {
             [
                 s.unbalance_scale,

@@ -609,12 +609,6 @@ impl Resolver {
         solver.solve();
         let sol = &solver.solution;
         if sol.status != SolverStatus::Solved {
-            if std::env::var_os("GFEMS_DEBUG_SOLVER").is_some() {
-                eprintln!(
-                    "resolver: {:?} after {} iterations",
-                    sol.status, sol.iterations
-                );
-            }
             self.full += 1;
             return pr.solve_with(&self.opts);
         }
