@@ -78,7 +78,10 @@ impl Scalar for Complex64 {
         Complex64::new(1.0, 0.0)
     }
     fn magnitude(self) -> f64 {
-        self.norm()
+        // sqrt(re^2 + im^2) rather than `norm` (libm's hypot, several times dearer and a
+        // quarter of a refactorisation's time): admittances and currents here are far from
+        // the 1e154 where the squares would overflow.
+        (self.re * self.re + self.im * self.im).sqrt()
     }
 }
 
