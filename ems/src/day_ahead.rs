@@ -19,6 +19,15 @@
 //!    voltage-dependent loads) are fed back into the problem, which is solved again, until
 //!    the plan's BESS P and Q agree with the plant's within 0.5 % of the per-phase rating
 //!    (or `ems.coupling_passes` is reached).
+//! 4. With `ems.voltage_in_plan` (the default) the node voltages near a limit enter as
+//!    rows linearised at each interval's plant solution ([`VoltagePlan`]), with the BESS
+//!    set point a decision, and the passes go on until the plant agrees within
+//!    [`VOLTAGE_AGREEMENT_PU`] (at most `ems.voltage_passes`).
+//! 5. The unbalance limit is held with the margin of the profiles' own within-interval
+//!    load rise ([`crate::variation`]): the limit divided by `1 + r_L`; an interval
+//!    whose plant VUF still comes out above it has its own limit tightened by the ratio
+//!    (`DispatchProblem::puf_scale`, or the cone's bound) for the next pass.
+//! 6. [`confirm`] checks the final plan on the plant: VUF, node voltages, loading, SOC.
 //!
 //! The result carries, per interval, the plant's own BESS P and Q, PUF, VUF and node
 //! voltage range at the planned operating point.
