@@ -190,6 +190,16 @@ fn report_answers_the_operators_questions() {
     );
     let why = between(&html, "id=\"why\"", "id=\"limits\"");
     assert!(why.contains(">real time: rating<") && why.contains("<title>"));
+    // The real-time plans' own multipliers, from the dispatch records.
+    let records = std::fs::read_to_string(out.join("journal.jsonl")).unwrap();
+    assert!(
+        records.contains("\"max_dual\""),
+        "no binding in the journal"
+    );
+    assert!(
+        why.contains("shadow price"),
+        "no shadow price in the timeline"
+    );
     let limits = between(&html, "id=\"limits\"", "id=\"fig6\"");
     for label in [
         ">ANSI A 0.95-1.05 pu<",

@@ -299,6 +299,10 @@ pub struct Dispatch {
     pub puf_limit: Option<f64>,
     /// Wall time of the dispatch, s.
     pub wall_s: f64,
+    /// The plan's binding constraints in the dispatched interval, with the solver's
+    /// multipliers.
+    #[serde(default)]
+    pub binding: Vec<crate::problem::Binding>,
 }
 
 /// The model's prediction of the dispatched interval: BESS P (kW) and Q (kvar) per phase
@@ -841,6 +845,12 @@ impl RealTime {
             soc_target_per_kwh: pr.soc_target.map(|s| s.per_kwh),
             puf_limit: pr.puf_max,
             wall_s: wall.elapsed().as_secs_f64(),
+            binding: plan
+                .binding
+                .iter()
+                .filter(|b| b.first_interval == 0)
+                .cloned()
+                .collect(),
         })
     }
 

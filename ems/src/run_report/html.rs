@@ -660,11 +660,23 @@ fn binding_rt(
             ));
         }
     }
+    // The solver's own multipliers of the dispatched interval (records that carry them).
+    for bnd in &d.binding {
+        let Some(name) = da_row(bnd.constraint) else {
+            continue;
+        };
+        let price = format!("shadow price {:.3}", bnd.max_dual);
+        match out.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, detail)) => *detail = format!("{detail}; {price}"),
+            None => out.push((name, price)),
+        }
+    }
     out
 }
 
-const RT_ROWS: [&str; 7] = [
+const RT_ROWS: [&str; 8] = [
     "rating",
+    "reserve",
     "PUF",
     "VUF",
     "SOC min",
@@ -676,6 +688,7 @@ const RT_ROWS: [&str; 7] = [
 fn da_row(c: ConstraintKind) -> Option<&'static str> {
     Some(match c {
         ConstraintKind::Rating => "rating",
+        ConstraintKind::Reserve => "reserve",
         ConstraintKind::Puf => "PUF",
         ConstraintKind::Sequence => "VUF",
         ConstraintKind::SocMin => "SOC min",
@@ -1359,7 +1372,7 @@ pub fn report_html(
         "done-",
     ));
     // 3. Why.
-    o.push_str("<h2 id=\"why\">3. Why: the binding constraints</h2>\n<p><small>Real time: the constraint each interval's plan sits on, read off its set points against the limits in force (rating with its margin, PUF limit, predicted VUF, SOC bounds with their margins, node voltages when planned; when none binds but the plan sheds or curtails, the energy it must hold at its horizon's end: the soft SOC target with its price per kWh, or the window's end SOC); the real-time records carry no multipliers. Day ahead: the solver's binding runs with their largest shadow price (objective cost per unit of the bound: kW, kWh or pu).</small></p>\n");
+    o.push_str("<h2 id=\"why\">3. Why: the binding constraints</h2>\n<p><small>Real time: the constraint each interval's plan sits on, read off its set points against the limits in force (rating with its margin, PUF limit, predicted VUF, SOC bounds with their margins, node voltages when planned; when none binds but the plan sheds or curtails, the energy it must hold at its horizon's end: the soft SOC target with its price per kWh, or the window's end SOC), with the solver's shadow price of each constraint binding in the dispatched interval (the reserve's too). Day ahead: the solver's binding runs with their largest shadow price (objective cost per unit of the bound: kW, kWh or pu).</small></p>\n");
     let (tl, table) = why_svg(records, da, sc, s.interval_s);
     o.push_str(&tl);
     if !table.is_empty() {
