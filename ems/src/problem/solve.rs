@@ -280,7 +280,6 @@ impl DispatchProblem {
     pub fn solve_with(&self, opts: &SolveOptions) -> Result<Plan, ProblemError> {
         self.validate()?;
         let wall = Instant::now();
-        let t_n = self.intervals();
         let mut stats = Stats {
             statuses: Vec::new(),
             iterations: 0,
@@ -288,9 +287,23 @@ impl DispatchProblem {
             solves: 0,
             size: (0, 0),
         };
-        let mut fixed = self.initial_fixed();
-        let mut stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
+        let fixed = self.initial_fixed();
+        let stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
             .expect("slack allowed");
+        self.round_and_plan(stage, fixed, stats, wall, opts)
+    }
+
+    /// Block rounding (module doc) from the relaxed `stage` solved with `fixed`, for
+    /// every interval or the first `opts.round_first`; then the plan.
+    fn round_and_plan(
+        &self,
+        mut stage: Stage,
+        mut fixed: Vec<Vec<Option<f64>>>,
+        mut stats: Stats,
+        wall: Instant,
+        opts: &SolveOptions,
+    ) -> Result<Plan, ProblemError> {
+        let t_n = self.intervals();
         let mut rounding = None;
         let block_groups: Vec<usize> = (0..self.groups.len())
             .filter(|&g| {
@@ -643,50 +656,9 @@ impl Resolver {
                 if self.opts.round_first.is_none() {
                     return pr.solve_with(&self.opts);
                 }
-                // The first intervals' block groups at their nearest levels, else one
-                // level up where that leaves the plan infeasible.
-                let relaxed_obj = objective_of(pr, &pr.plan_from(&stage, &stats, wall, None));
-                let opts = SolveOptions {
-                    round_blocks: false,
-                    ..self.opts
-                };
-                let fix = |round: &dyn Fn(&[f64], f64) -> f64| {
-                    let mut p2 = pr.clone();
-                    p2.shed_fixed = pr.initial_fixed();
-                    for (g, grp) in pr.groups.iter().enumerate() {
-                        if is_block(grp) {
-                            let levels = grp.shed.levels();
-                            for (t, &x) in shed[g].iter().enumerate().take(upto) {
-                                p2.shed_fixed[g][t] = Some(round(&levels, x));
-                            }
-                        }
-                    }
-                    p2
-                };
-                let mut plan = fix(&nearest_level).solve_with(&opts)?;
-                let mut rounded_up = Vec::new();
-                if plan.status != PlanStatus::Optimal {
-                    let up = fix(&ceil_level).solve_with(&opts)?;
-                    if up.status == PlanStatus::Optimal || plan.status != PlanStatus::Optimal {
-                        plan = up;
-                        rounded_up = pr
-                            .groups
-                            .iter()
-                            .filter(|g| is_block(g))
-                            .map(|g| g.name.clone())
-                            .collect();
-                    }
-                }
-                let rounded_obj = plan.objective.total();
-                plan.rounding = Some(Rounding {
-                    relaxed_objective: relaxed_obj.total(),
-                    rounded_objective: rounded_obj,
-                    relative_gap: (rounded_obj - relaxed_obj.total())
-                        / relaxed_obj.total().abs().max(1e-9),
-                    rounded_up,
-                    intervals: Some(upto),
-                });
-                return Ok(plan);
+                // Only the first intervals are rounded: from the kept solver's relaxed
+                // solution, as `solve_with` rounds its own.
+                return pr.round_and_plan(stage, pr.initial_fixed(), stats, wall, &self.opts);
             }
         }
         Ok(pr.plan_from(&stage, &stats, wall, None))
