@@ -3,14 +3,11 @@
 //! uninterrupted run.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-fn gfems() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
+mod common;
+use common::gfems;
 
 fn run(args: &[&str], out: &Path) -> std::process::Output {
     let o = gfems()

@@ -5,13 +5,9 @@
 
 use std::fmt::Write;
 use std::path::Path;
-use std::process::Command;
 
-fn gfems() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
+mod common;
+use common::gfems;
 
 /// A shipped profile with every value times `k` (and at most `cap`).
 fn scaled(src: &str, dst: &Path, k: f64, cap: f64) {

@@ -371,16 +371,21 @@ pub fn puf_limit(s: &Scenario, feeder: &Network) -> Result<f64, DayAheadError> {
     .puf)
 }
 
+/// A profile over the scenario's window, resampled to the dispatch interval `dt` and to
+/// the plant step `step_s` (the file read once).
 fn read(
     path: &Path,
     kind: ProfileKind,
     s: &Scenario,
     dt: f64,
-) -> Result<(Resampled, Window), DayAheadError> {
+    step_s: f64,
+) -> Result<(Resampled, Resampled), DayAheadError> {
     let p = profile::read_profile(path, kind).map_err(Box::new)?;
     let w = window_for(s, &p)?;
-    let r = p.resample(&w, dt).map_err(Box::new)?;
-    Ok((r, w))
+    Ok((
+        p.resample(&w, dt).map_err(Box::new)?,
+        p.resample(&w, step_s).map_err(Box::new)?,
+    ))
 }
 
 /// The problem for a day from the scenario and resampled profiles (no plant coupling).
@@ -497,8 +502,9 @@ pub fn plan(
     let feeder = crate::limits::islanded_feeder(s).map_err(Box::new)?;
     let groups = groups_for(s, &feeder);
     let dt = s.ems.interval_s;
-    let (load, _) = read(load_csv, ProfileKind::LoadPerUnit, s, dt)?;
-    let (pv, _) = read(pv_csv, ProfileKind::PvPerUnit, s, dt)?;
+    let step_s = s.ems.plant_step_s.min(dt);
+    let (load, load_s) = read(load_csv, ProfileKind::LoadPerUnit, s, dt, step_s)?;
+    let (pv, pv_s) = read(pv_csv, ProfileKind::PvPerUnit, s, dt, step_s)?;
     let (mut pr, demand) = build_problem(s, &feeder, &groups, &load, &pv)?;
     let nominal: Vec<[f64; 3]> = groups::nominal_per_phase(&feeder, &groups)
         .map_err(Box::new)?
@@ -506,9 +512,6 @@ pub fn plan(
         .map(|g| g.p_kw)
         .collect();
     // The margin for what varies inside an interval, from the profiles' own steps.
-    let step_s = s.ems.plant_step_s.min(dt);
-    let (load_s, _) = read(load_csv, ProfileKind::LoadPerUnit, s, step_s)?;
-    let (pv_s, _) = read(pv_csv, ProfileKind::PvPerUnit, s, step_s)?;
     let nominal_kw: f64 = nominal.iter().flatten().sum();
     let pv_kva = s.pv.as_ref().map_or(0.0, |p| p.kva);
     let variation = Variation::of_steps(

@@ -406,10 +406,20 @@ fn multipliers(demand: &[GroupDemand], nominal: &[[f64; 3]], t: usize) -> Vec<f6
         .collect()
 }
 
-fn read(path: &Path, kind: ProfileKind, s: &Scenario, dt: f64) -> Result<Resampled, VerifyError> {
+/// A profile over the scenario's window at the dispatch interval and at the plant step
+/// (the file read once).
+fn read(
+    path: &Path,
+    kind: ProfileKind,
+    s: &Scenario,
+    (dt, step_s): (f64, f64),
+) -> Result<(Resampled, Resampled), VerifyError> {
     let p = profile::read_profile(path, kind).map_err(Box::new)?;
     let w = day_ahead::window_for(s, &p).map_err(Box::new)?;
-    Ok(p.resample(&w, dt).map_err(Box::new)?)
+    Ok((
+        p.resample(&w, dt).map_err(Box::new)?,
+        p.resample(&w, step_s).map_err(Box::new)?,
+    ))
 }
 
 fn iso(t: chrono::NaiveDateTime) -> String {
@@ -433,10 +443,9 @@ impl ClosedLoop {
         let nominal_g = groups::nominal_per_phase(&feeder, &groups).map_err(Box::new)?;
         let nominal: Vec<[f64; 3]> = nominal_g.iter().map(|g| g.p_kw).collect();
         let dt = s.ems.interval_s;
-        let load_i = read(actual_load, ProfileKind::LoadPerUnit, s, dt)?;
-        let pv_i = read(actual_pv, ProfileKind::PvPerUnit, s, dt)?;
-        let load_s = read(actual_load, ProfileKind::LoadPerUnit, s, settings.step_s)?;
-        let pv_s = read(actual_pv, ProfileKind::PvPerUnit, s, settings.step_s)?;
+        let dts = (dt, settings.step_s);
+        let (load_i, load_s) = read(actual_load, ProfileKind::LoadPerUnit, s, dts)?;
+        let (pv_i, pv_s) = read(actual_pv, ProfileKind::PvPerUnit, s, dts)?;
         let n = da.problem.intervals();
         if load_i.len() != n || pv_i.len() != n {
             return Err(VerifyError::Input(format!(

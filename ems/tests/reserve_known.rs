@@ -81,7 +81,6 @@ fn a_load_rise_is_reserved_in_the_polygon_form_too() {
     // 60 % load rise, no PV drop: unshed, P' = 1500 x 1.6 - 1000 = 1400 > 1330. In the
     // inscribed 32-gon the faces next to Q = 0 have normals at +-pi/32 and the offset
     // S' cos(pi/32), so at Q = 0 they hold P' <= S' exactly.
-    let r_in = 1330.0 * (std::f64::consts::PI / 32.0).cos();
     let mut pr = case(RatingModel::Polygon { sides: 32 });
     pr.reserve = Some(Reserve {
         load_rise: 0.6,
@@ -98,7 +97,6 @@ fn a_load_rise_is_reserved_in_the_polygon_form_too() {
         "{} vs {x}",
         plan.shed_fraction[0][0]
     );
-    assert!(r_in < 1330.0);
     assert!(check_plan(&pr, &plan, 1e-6).violations.is_empty());
 }
 

@@ -1,5 +1,6 @@
-//! Helpers shared by the end-to-end tests of issue 15 (`cli_frictions`,
-//! `cli_output_safety`, `cli_powerflow`); each test crate uses some of them.
+//! Helpers shared by the end-to-end tests of the binary (`cli_frictions`,
+//! `cli_output_safety`, `cli_powerflow`, `cli_run`, `cli_run_hardware`); each test crate
+//! uses some of them.
 #![allow(dead_code)]
 
 use std::path::Path;

@@ -70,6 +70,57 @@ pub(super) struct Scale {
     pub(super) p_base: f64,
 }
 
+/// The inequality and cone rows being assembled, with what each reported row means.
+pub(super) struct CircleRows<'a> {
+    pub(super) ineq: &'a mut Rows,
+    pub(super) ineq_meta: &'a mut Vec<(usize, Meta)>,
+    pub(super) soc: &'a mut Rows,
+    pub(super) soc_dims: &'a mut Vec<usize>,
+    pub(super) soc_meta: &'a mut Vec<(usize, Meta)>,
+}
+
+/// `|| (P', Q') ||_2 <= radius` in the rating's form (the cone, or the inscribed n-gon's
+/// faces `cos(th_i) P' + sin(th_i) Q' <= radius cos(pi/n)`), for `P' = p . x + p0` and
+/// `Q' = q . x + q0` given as entries over the variables, with an optional slack column
+/// on the radius.
+pub(super) fn push_circle(
+    out: &mut CircleRows<'_>,
+    model: RatingModel,
+    (p, p0): (&[(usize, f64)], f64),
+    (q, q0): (&[(usize, f64)], f64),
+    radius: f64,
+    slack: Option<usize>,
+    meta: Meta,
+) {
+    match model {
+        RatingModel::Polygon { sides } => {
+            let nn = sides as f64;
+            let r_in = radius * (std::f64::consts::PI / nn).cos();
+            for i in 0..sides {
+                let th = (2 * i + 1) as f64 * std::f64::consts::PI / nn;
+                let (cs, sn) = (th.cos(), th.sin());
+                let mut row: Vec<(usize, f64)> = p.iter().map(|&(j, a)| (j, cs * a)).collect();
+                row.extend(q.iter().map(|&(j, a)| (j, sn * a)));
+                row.extend(slack.map(|c| (c, -1.0)));
+                let r = out.ineq.push(&row, r_in - cs * p0 - sn * q0);
+                out.ineq_meta.push((r, meta));
+            }
+        }
+        RatingModel::Cone => {
+            let first = match slack {
+                Some(c) => out.soc.push(&[(c, -1.0)], radius),
+                None => out.soc.push(&[], radius),
+            };
+            // s = b - a.x: s1 = P', s2 = Q'.
+            let neg = |e: &[(usize, f64)]| e.iter().map(|&(j, a)| (j, -a)).collect::<Vec<_>>();
+            out.soc.push(&neg(p), p0);
+            out.soc.push(&neg(q), q0);
+            out.soc_dims.push(3);
+            out.soc_meta.push((first, meta));
+        }
+    }
+}
+
 /// The soft voltage margin's shortfall variable counts in this unit, pu (1 mpu: its
 /// price per unit is then of the order of the other costs, which the interior-point
 /// iterations need without equilibration).
@@ -393,56 +444,40 @@ pub(super) fn build(
                 }
             }
         }
-        // Rating.
+        // Rating: || (P, Q) || <= S/3 per phase.
+        let mut out = CircleRows {
+            ineq: &mut ineq,
+            ineq_meta: &mut ineq_meta,
+            soc: &mut soc,
+            soc_dims: &mut soc_dims,
+            soc_meta: &mut soc_meta,
+        };
         for k in 0..3 {
-            match pr.rating {
-                RatingModel::Polygon { sides } => {
-                    let nn = sides as f64;
-                    let r_in = rating * (std::f64::consts::PI / nn).cos();
-                    for i in 0..sides {
-                        let th = (2 * i + 1) as f64 * std::f64::consts::PI / nn;
-                        let mut row = vec![(p(t, k), th.cos()), (qv(t, k), th.sin())];
-                        if slack {
-                            row.push((s_rat0 + 3 * t + k, -1.0));
-                        }
-                        let r = ineq.push(&row, r_in);
-                        ineq_meta.push((
-                            r,
-                            Meta {
-                                kind: ConstraintKind::Rating,
-                                t,
-                                phase: Some(k),
-                            },
-                        ));
-                    }
-                }
-                RatingModel::Cone => {
-                    let first = if slack {
-                        soc.push(&[(s_rat0 + 3 * t + k, -1.0)], rating)
-                    } else {
-                        soc.push(&[], rating)
-                    };
-                    soc.push(&[(p(t, k), -1.0)], 0.0);
-                    soc.push(&[(qv(t, k), -1.0)], 0.0);
-                    soc_dims.push(3);
-                    soc_meta.push((
-                        first,
-                        Meta {
-                            kind: ConstraintKind::Rating,
-                            t,
-                            phase: Some(k),
-                        },
-                    ));
-                }
-            }
+            let meta = Meta {
+                kind: ConstraintKind::Rating,
+                t,
+                phase: Some(k),
+            };
+            let slack_col = slack.then_some(s_rat0 + 3 * t + k);
+            let (pk, qk) = ([(p(t, k), 1.0)], [(qv(t, k), 1.0)]);
+            push_circle(
+                &mut out,
+                pr.rating,
+                (&pk, 0.0),
+                (&qk, 0.0),
+                rating,
+                slack_col,
+                meta,
+            );
         }
-        // Reserve: the operating point after the load rises and the PV falls.
+        // Reserve: the operating point after the load rises and the PV falls, within the
+        // short-time rating.
         if let Some(rs) = pr.reserve.filter(|r| t < r.intervals) {
-            let s_res = rs.s_phase_kva / pb;
             for k in 0..3 {
-                // P' = P + r_L served_k + r_G (PV - c) / 3 = P + dp_x . x + dp_c c + dp0.
-                let mut dp: Vec<(usize, f64)> = Vec::with_capacity(pr.groups.len() + 2);
-                let mut dq: Vec<(usize, f64)> = Vec::with_capacity(pr.groups.len() + 1);
+                // P' = P + r_L served_k + r_G (PV - c) / 3, Q' = Q + r_L served Q_k, as
+                // entries over the variables and a constant.
+                let mut dp: Vec<(usize, f64)> = vec![(p(t, k), 1.0)];
+                let mut dq: Vec<(usize, f64)> = vec![(qv(t, k), 1.0)];
                 let mut dp0 = rs.pv_drop * pv / 3.0;
                 let mut dq0 = 0.0;
                 for (gi, g) in pr.groups.iter().enumerate() {
@@ -459,54 +494,22 @@ pub(super) fn build(
                     dq0 += rs.load_rise * served * dqk;
                 }
                 dp.push((c0 + t, -rs.pv_drop / 3.0));
-                match pr.rating {
-                    RatingModel::Polygon { sides } => {
-                        let nn = sides as f64;
-                        let r_in = s_res * (std::f64::consts::PI / nn).cos();
-                        for i in 0..sides {
-                            let th = (2 * i + 1) as f64 * std::f64::consts::PI / nn;
-                            let (cs, sn) = (th.cos(), th.sin());
-                            let mut row = vec![(p(t, k), cs), (qv(t, k), sn)];
-                            row.extend(dp.iter().map(|&(j, a)| (j, cs * a)));
-                            row.extend(dq.iter().map(|&(j, a)| (j, sn * a)));
-                            if slack {
-                                row.push((s_rat0 + 3 * t + k, -1.0));
-                            }
-                            let r = ineq.push(&row, r_in - cs * dp0 - sn * dq0);
-                            ineq_meta.push((
-                                r,
-                                Meta {
-                                    kind: ConstraintKind::Reserve,
-                                    t,
-                                    phase: Some(k),
-                                },
-                            ));
-                        }
-                    }
-                    RatingModel::Cone => {
-                        let first = if slack {
-                            soc.push(&[(s_rat0 + 3 * t + k, -1.0)], s_res)
-                        } else {
-                            soc.push(&[], s_res)
-                        };
-                        // s = b - a.x: s1 = P', s2 = Q'.
-                        let mut row = vec![(p(t, k), -1.0)];
-                        row.extend(dp.iter().map(|&(j, a)| (j, -a)));
-                        soc.push(&row, dp0);
-                        let mut row = vec![(qv(t, k), -1.0)];
-                        row.extend(dq.iter().map(|&(j, a)| (j, -a)));
-                        soc.push(&row, dq0);
-                        soc_dims.push(3);
-                        soc_meta.push((
-                            first,
-                            Meta {
-                                kind: ConstraintKind::Reserve,
-                                t,
-                                phase: Some(k),
-                            },
-                        ));
-                    }
-                }
+                let meta = Meta {
+                    kind: ConstraintKind::Reserve,
+                    t,
+                    phase: Some(k),
+                };
+                let slack_col = slack.then_some(s_rat0 + 3 * t + k);
+                let radius = rs.s_phase_kva / pb;
+                push_circle(
+                    &mut out,
+                    pr.rating,
+                    (&dp, dp0),
+                    (&dq, dq0),
+                    radius,
+                    slack_col,
+                    meta,
+                );
             }
         }
         // Sequence cone.
