@@ -42,8 +42,8 @@
 
 use crate::groups::{self, GroupDemand, LoadGroup, Phase, ShedMode};
 use crate::problem::{
-    self, Bess, DispatchProblem, Plan, Ramp, RatingModel, SequenceCone, TerminalSoc, VoltageRow,
-    VsetRange, Weights,
+    self, Bess, DispatchProblem, Plan, Ramp, RatingModel, SequenceCone, SolveOptions, TerminalSoc,
+    VoltageRow, VsetRange, Weights,
 };
 use crate::profile::{self, ProfileKind, Resampled, Window};
 use crate::scenario::{LimitModel, Scenario};
@@ -53,7 +53,7 @@ use num_complex::Complex64;
 use plant::bess::{self, BessHandles};
 use plant::network::Network;
 use plant::phasor::PowerFlow;
-use plant::unbalance::{self, PlantCase, SweepSettings};
+use plant::unbalance::{self, PlantCase, SequenceModel, SweepSettings};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -349,7 +349,8 @@ impl PlantInterval {
 
 /// The PUF limit of the scenario on its `ems.puf_basis`: its own `ems.puf_limit`, or the
 /// worst case of the plant's sweep on the feeder at its VUF limit on that basis (every
-/// direction and power-factor band, as `gfems table`'s `any` row over the whole range).
+/// direction and power-factor band, as `gfems table`'s `any` row over the whole range),
+/// computed once per plant and program build ([`crate::cache`]).
 pub fn puf_limit(s: &Scenario, feeder: &Network) -> Result<f64, DayAheadError> {
     if let Some(p) = s.ems.puf_limit {
         return Ok(p);
@@ -359,16 +360,27 @@ pub fn puf_limit(s: &Scenario, feeder: &Network) -> Result<f64, DayAheadError> {
         interval: 0,
         message: e.to_string(),
     };
-    let case = PlantCase::feeder(feeder, &spec).map_err(wrap)?;
-    let pts = unbalance::sweep(&case, &SweepSettings::default()).map_err(wrap)?;
-    Ok(unbalance::limits(
-        &pts,
-        s.ems.vuf_limit_pct / 100.0,
-        s.ems.puf_basis.plant(),
-        &|_| true,
-    )
-    .0
-    .puf)
+    let settings = SweepSettings::default();
+    let basis = s.ems.puf_basis.plant();
+    let vuf_limit = s.ems.vuf_limit_pct / 100.0;
+    // Everything the limit depends on, in full (the feeder's maps in key order).
+    let mut net = feeder.clone();
+    let mut maps = format!("{:?}", sorted(std::mem::take(&mut net.bus_kv_base)));
+    maps += &format!("{:?}", sorted(std::mem::take(&mut net.load_shape_refs)));
+    net.bus_coords.clear();
+    let key = format!("{spec:?}|{net:?}|{maps}|{settings:?}|{basis:?}|{vuf_limit:e}");
+    crate::cache::Cache::user().f64_or("puf-limit", &key, &mut || {
+        let case = PlantCase::feeder(feeder, &spec).map_err(wrap)?;
+        let pts = unbalance::sweep(&case, &settings).map_err(wrap)?;
+        Ok(unbalance::limits(&pts, vuf_limit, basis, &|_| true).0.puf)
+    })
+}
+
+/// A map's entries in key order.
+fn sorted<V>(m: std::collections::HashMap<String, V>) -> Vec<(String, V)> {
+    let mut v: Vec<(String, V)> = m.into_iter().collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
 }
 
 /// A profile over the scenario's window, resampled to the dispatch interval `dt` and to
@@ -548,6 +560,9 @@ pub fn plan(
         .coupling_passes
         .max(vplan.as_ref().map_or(0, |_| s.ems.voltage_passes));
     let mut passes = 0;
+    let mut rounding = !pr.has_block_groups() || max_passes <= 1;
+    let mut relaxed: Option<problem::Relaxed> = None;
+    let mut seq_models: Vec<Option<SequenceModel>> = vec![None; n];
     // Per interval, the factor on its unbalance limit that the plant's VUF check asked.
     let mut vuf_scale = vec![1.0; n];
     let mut taps: Vec<Vec<f64>> = Vec::with_capacity(n);
@@ -558,7 +573,23 @@ pub fn plan(
     let mut v_fit;
     loop {
         passes += 1;
-        plan = pr.solve().map_err(Box::new)?;
+        // Block groups are rounded only once the relaxed plan and the plant agree:
+        // rounding moves the point by a block at most, which the next check confirms.
+        let opts = SolveOptions {
+            tol: if rounding { 1e-8 } else { RELAXED_TOL },
+            ..SolveOptions::default()
+        };
+        plan = match (rounding, relaxed.take()) {
+            // The relaxed solve of this same problem, rounded (one re-solve).
+            (true, Some(r)) => pr.round(r, &opts).map_err(Box::new)?,
+            (true, None) => pr.solve_with(&opts).map_err(Box::new)?,
+            (false, _) => {
+                let r = pr.solve_relaxed(&opts).map_err(Box::new)?;
+                let p = r.plan().clone();
+                relaxed = Some(r);
+                p
+            }
+        };
         checks = Vec::with_capacity(n);
         let mut loss = Vec::with_capacity(n);
         let mut qf = Vec::with_capacity(n);
@@ -623,16 +654,32 @@ pub fn plan(
                 err_kvar = err_kvar.max((st.q_kvar[k] - plan.q_kvar[t][k]).abs());
             }
             if limit == LimitModel::Sequence {
-                let m = unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
-                    .map_err(|e| DayAheadError::Plant {
-                    interval: t,
-                    message: e.to_string(),
-                })?;
-                cones.push(sequence_cone(
-                    &m,
-                    plant.s_phase_kva,
-                    vuf_limit * factor * vuf_scale[t],
-                ));
+                // The interval's model stands while the plant's point stays within
+                // SEQUENCE_REUSE of where it was taken (the plant's VUF is checked at
+                // every pass all the same).
+                let near = seq_models[t].as_ref().is_some_and(|m: &SequenceModel| {
+                    let d = SEQUENCE_REUSE * plant.s_phase_kva;
+                    (0..3).all(|k| {
+                        (m.p_w[k] / 1e3 - st.p_kw[k]).abs() <= d
+                            && (m.q_var[k] / 1e3 - st.q_kvar[k]).abs() <= d
+                    })
+                });
+                if !near {
+                    seq_models[t] = Some(
+                        unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
+                            .map_err(|e| DayAheadError::Plant {
+                            interval: t,
+                            message: e.to_string(),
+                        })?,
+                    );
+                }
+                if let Some(m) = &seq_models[t] {
+                    cones.push(sequence_cone(
+                        m,
+                        plant.s_phase_kva,
+                        vuf_limit * factor * vuf_scale[t],
+                    ));
+                }
             }
             let b = st.p_basis_kw(s.ems.puf_basis);
             offsets.push([0, 1, 2].map(|k| st.p_kw[k] - b[k]));
@@ -652,11 +699,21 @@ pub fn plan(
                     (vuf_scale[t] * 0.998 * vuf_plan_pct * vuf_scale[t] / st.vuf_pct).max(0.5);
             }
         }
-        let converged =
-            err_kw.max(err_kvar) <= 0.005 * plant.s_phase_kva && v_fit.confirmed() && vuf_ok;
-        if converged || passes >= max_passes {
+        // Before the block groups are rounded, to half the tolerance: rounding moves the
+        // point by a block, and the rounded plan is held to the whole.
+        let coupling_tol = COUPLING_TOL * plant.s_phase_kva * if rounding { 1.0 } else { 0.5 };
+        let converged = err_kw.max(err_kvar) <= coupling_tol && v_fit.confirmed() && vuf_ok;
+        if rounding && (converged || passes >= max_passes) {
             break;
         }
+        if converged {
+            // The problem stays as it is: the next pass rounds its relaxed solve.
+            rounding = true;
+            continue;
+        }
+        // The last pass allowed is a rounded one.
+        rounding |= passes + 1 >= max_passes;
+        relaxed = None;
         if limit == LimitModel::Puf {
             pr.puf_scale = vuf_scale.clone();
         }
@@ -714,9 +771,27 @@ pub fn default_profiles(s: &Scenario) -> (PathBuf, PathBuf) {
 }
 
 /// Price per pu^2 of a BESS set point away from its nominal, per interval (objective
-/// units: about what shedding 0.1 kW for an interval costs at priority 1, so the set
-/// point moves before any load is shed, and rests at nominal otherwise).
-pub const VSET_COST_PER_PU2: f64 = 0.01;
+/// units). At 0.05 pu off nominal it is 0.025 for the interval and its margin 1 per pu:
+/// 0.001 pu of node voltage by the set point then costs 0.001, by shedding (some 1e-4 pu
+/// per kW at the far ends) about 0.8 (10 kW for an interval at priority 1), so the set
+/// point moves before any load is shed and rests at nominal otherwise. It is large
+/// enough for the solver to resolve: at 0.01 per pu^2 a whole day's set points weigh
+/// less than its tolerance, and the interior-point iterations wander among set points of
+/// equal cost (43 iterations a solve on the default day against 19).
+pub const VSET_COST_PER_PU2: f64 = 10.0;
+
+/// An interval's sequence model is taken again when the plant's BESS P or Q on a phase
+/// has moved more than this from where it was taken, pu of the per-phase rating (at
+/// 1e-3, the model's own linearisation error there is some 1e-4 VUF points).
+const SEQUENCE_REUSE: f64 = 1e-3;
+
+/// The plan's per-phase P and Q agree with the plant's within this, pu of the per-phase
+/// rating.
+const COUPLING_TOL: f64 = 0.005;
+
+/// clarabel's tolerance on the relaxed passes before the plan and the plant agree: they
+/// only set the next linearisation point, whose own error is 1e-3 pu and more.
+const RELAXED_TOL: f64 = 1e-6;
 
 /// Plan and plant agree on a constrained node within this, pu.
 pub const VOLTAGE_AGREEMENT_PU: f64 = 0.002;

@@ -7,6 +7,7 @@
 //!   defaults;
 //! - [`problem`]: the dispatch optimisation (clarabel);
 //! - [`day_ahead`]: the day-ahead plan with the plant in the loop;
+//! - [`cache`]: figures derived from a plant alone (its PUF limit), kept on disk;
 //! - [`limits`]: PUF-VUF curves, power-unbalance limit tables and the sequence model;
 //! - [`real_time`]: the receding-horizon re-plan at every dispatch interval;
 //! - [`hardware`]: the closed loop's plant as the hardware and its protection run it
@@ -21,6 +22,7 @@
 // Index loops over intervals and phases read like the formulation they implement.
 #![allow(clippy::needless_range_loop)]
 
+pub mod cache;
 pub mod day_ahead;
 pub mod emt_window;
 pub mod groups;

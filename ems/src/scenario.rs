@@ -526,7 +526,7 @@ impl Default for EmsSection {
             v_max_pu: 1.05,
             voltage_in_plan: true,
             voltage_screen_pu: 0.01,
-            voltage_passes: 6,
+            voltage_passes: 8,
             reserve_quantile: 0.95,
             v_alarm_min_pu: 0.917,
             v_alarm_max_pu: 1.058,

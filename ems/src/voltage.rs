@@ -21,7 +21,7 @@
 //! admittance one; the re-linearisation absorbs it.
 
 use crate::day_ahead::PlanningPlant;
-use crate::problem::VoltageRow;
+use crate::problem::{RowSide, VoltageRow};
 use num_complex::Complex64;
 
 /// Node voltage limits, pu of each node's base.
@@ -192,8 +192,10 @@ const PARALLEL_COS: f64 = 0.995;
 /// point `vset0_pu` (nominal `vset_nominal_pu`): on each side, the nodes within the
 /// screen of the limit or beyond it, nearest first, without near-parallel repeats, at
 /// most [`ROWS_PER_SIDE`]; when any node is near a limit or the set point is off its
-/// nominal, the lowest and the highest nodes too (the set point moves every node); and
-/// the nodes named in `keep` that are still within twice the screen.
+/// nominal, each phase's lowest and highest nodes too (the set point and a group's
+/// shedding move a phase's nodes together); and the nodes named in `keep` that are still
+/// within twice the screen. Each row holds the limit (or limits) its node was picked
+/// for.
 #[allow(clippy::too_many_arguments)]
 pub fn rows(
     lin: &Linearised,
@@ -235,8 +237,13 @@ pub fn rows(
             1.0
         }
     };
-    let mut pick: Vec<usize> = Vec::new();
-    for cands in [near_lo, near_hi] {
+    // Picked nodes, each with the limits its row holds.
+    let mut pick: Vec<(usize, RowSide)> = Vec::new();
+    let mut add = |n: usize, side: RowSide| match pick.iter_mut().find(|(m, _)| *m == n) {
+        Some((_, s)) => *s = s.union(side),
+        None => pick.push((n, side)),
+    };
+    for (cands, side) in [(near_lo, RowSide::Lower), (near_hi, RowSide::Upper)] {
         let mut taken: Vec<Vec<f64>> = Vec::new();
         for n in cands {
             if taken.len() >= ROWS_PER_SIDE {
@@ -245,27 +252,42 @@ pub fn rows(
             let sv = sens(n);
             if taken.iter().all(|t| cos(t, &sv) < PARALLEL_COS) {
                 taken.push(sv);
-                pick.push(n);
+                add(n, side);
             }
         }
     }
     if active {
-        for n in [order[0], order[order.len() - 1]] {
-            if !pick.contains(&n) {
-                pick.push(n);
+        // Per phase, its lowest and highest node: shedding a group or moving the set
+        // point moves a whole phase's voltages together.
+        let phase = |n: usize| lin.nodes[n].1.rsplit('.').next().unwrap_or("");
+        for (nodes, side) in [
+            (order.iter().collect::<Vec<_>>(), RowSide::Lower),
+            (order.iter().rev().collect::<Vec<_>>(), RowSide::Upper),
+        ] {
+            let mut seen: Vec<&str> = Vec::new();
+            for &n in nodes {
+                if !seen.contains(&phase(n)) {
+                    seen.push(phase(n));
+                    add(n, side);
+                }
             }
         }
     }
     for (n, (_, name)) in lin.nodes.iter().enumerate() {
+        if !keep.contains(name) {
+            continue;
+        }
         let v = lin.v_pu[n];
-        let near2 = v < lim.lo_pu + 2.0 * lim.screen_pu || v > lim.hi_pu - 2.0 * lim.screen_pu;
-        if near2 && keep.contains(name) && !pick.contains(&n) {
-            pick.push(n);
+        if v < lim.lo_pu + 2.0 * lim.screen_pu {
+            add(n, RowSide::Lower);
+        }
+        if v > lim.hi_pu - 2.0 * lim.screen_pu {
+            add(n, RowSide::Upper);
         }
     }
-    pick.sort_unstable();
+    pick.sort_unstable_by_key(|&(n, _)| n);
     let mut out = Vec::new();
-    for n in pick {
+    for (n, side) in pick {
         let v = lin.v_pu[n];
         let name = &lin.nodes[n].1;
         out.push(VoltageRow {
@@ -280,6 +302,7 @@ pub fn rows(
             lo_pu: lim.lo_pu,
             hi_pu: lim.hi_pu,
             margin_pu: lim.margin_pu,
+            side,
         });
     }
     out

@@ -159,6 +159,7 @@ fn row(d_shed: f64, d_vset: f64, v0: f64) -> VoltageRow {
         lo_pu: 0.95,
         hi_pu: 1.05,
         margin_pu: 0.0,
+        side: ems::problem::RowSide::Both,
     }
 }
 

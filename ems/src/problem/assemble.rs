@@ -561,7 +561,10 @@ pub(super) fn build(
                 // The reserve's operating point (load up by r_L, PV down by r_G) keeps the
                 // lower soft margin too: V' = V - r_L sum_g (1 - x_g) dV/dx_g
                 // + r_G (PV - c) dV/dc.
-                if let Some(rs) = pr.reserve.filter(|r| t < r.intervals && vr.margin_pu > 0.0) {
+                if let Some(rs) = pr
+                    .reserve
+                    .filter(|r| t < r.intervals && vr.margin_pu > 0.0 && vr.side.lower())
+                {
                     let mut k1 = konst + rs.pv_drop * vr.d_curtail * pr.pv_avail_kw[t];
                     let mut row: Vec<(usize, f64)> = Vec::with_capacity(entries.len() + 1);
                     for (gi, d) in vr.d_shed.iter().enumerate() {
@@ -581,27 +584,29 @@ pub(super) fn build(
                     ineq.push(&row, k1 - vr.lo_pu - vr.margin_pu);
                 }
                 for upper in [true, false] {
-                    let sign = if upper { 1.0 } else { -1.0 };
-                    if vr.margin_pu > 0.0 {
-                        let mut row: Vec<(usize, f64)> =
-                            entries.iter().map(|&(j, a)| (j, sign * a)).collect();
-                        row.push((s_margin0 + t, -MARGIN_UNIT_PU));
-                        let rhs = if upper {
-                            vr.hi_pu - vr.margin_pu - konst
-                        } else {
-                            konst - vr.lo_pu - vr.margin_pu
-                        };
-                        ineq.push(&row, rhs);
+                    if !(if upper {
+                        vr.side.upper()
+                    } else {
+                        vr.side.lower()
+                    }) {
+                        continue;
                     }
+                    let sign = if upper { 1.0 } else { -1.0 };
+                    // One row holds the limit and its soft margin: V within the limit less
+                    // the margin, less what the interval's shortfall gives up (at most the
+                    // margin, below), less the best-effort slack.
                     let mut row: Vec<(usize, f64)> =
                         entries.iter().map(|&(j, a)| (j, sign * a)).collect();
+                    if vr.margin_pu > 0.0 {
+                        row.push((s_margin0 + t, -MARGIN_UNIT_PU));
+                    }
                     if slack {
                         row.push((s_volt0 + t, -1.0));
                     }
                     let rhs = if upper {
-                        vr.hi_pu - konst
+                        vr.hi_pu - vr.margin_pu - konst
                     } else {
-                        konst - vr.lo_pu
+                        konst - vr.lo_pu - vr.margin_pu
                     };
                     let r = ineq.push(&row, rhs);
                     ineq_meta.push((
@@ -651,8 +656,18 @@ pub(super) fn build(
         }
     }
     if margin_any {
+        // 0 <= shortfall <= the interval's least margin: beyond it, the limit itself.
         for t in 0..t_n {
+            let margin = pr.voltage.get(t).map_or(0.0, |rows| {
+                rows.iter()
+                    .map(|r| r.margin_pu)
+                    .filter(|&m| m > 0.0)
+                    .fold(f64::INFINITY, f64::min)
+            });
             ineq.push(&[(s_margin0 + t, -1.0)], 0.0);
+            if margin.is_finite() {
+                ineq.push(&[(s_margin0 + t, 1.0)], margin / MARGIN_UNIT_PU);
+            }
         }
     }
     // Soft SOC target: e[T] + shortfall >= target, shortfall >= 0.

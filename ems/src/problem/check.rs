@@ -295,7 +295,7 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
                     t,
                     None,
                     None,
-                    (vr.lo_pu - v).max(v - vr.hi_pu),
+                    vr.excess_pu(v),
                     1.0,
                 );
             }

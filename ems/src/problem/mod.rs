@@ -128,7 +128,7 @@ mod solve;
 mod validate;
 
 pub use check::{check_plan, FeasibilityReport};
-pub use solve::{objective_of, puf_of, Resolver};
+pub use solve::{objective_of, puf_of, Relaxed, Resolver};
 
 /// A group's data as the problem sees it: weights, shed mode and demand per interval.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -258,7 +258,8 @@ pub struct SequenceCone {
 ///
 /// ```text
 ///   V(x, c, v) = v0 + sum_g d_shed[g] (x[g] - x0[g]) + d_curtail (c - c0) + d_vset (v - vset0)
-///   lo_pu <= V <= hi_pu
+///   lo_pu <= V            (side lower or both)
+///            V <= hi_pu   (side upper or both)
 /// ```
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VoltageRow {
@@ -288,6 +289,44 @@ pub struct VoltageRow {
     /// infeasible).
     #[serde(default)]
     pub margin_pu: f64,
+    /// Which of the limits the row holds: a node near one limit only needs that one (the
+    /// plant's check of the next pass finds it if the plan moves it to the other).
+    #[serde(default)]
+    pub side: RowSide,
+}
+
+/// The limits a [`VoltageRow`] holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RowSide {
+    /// Both `lo_pu` and `hi_pu`.
+    #[default]
+    Both,
+    /// `lo_pu` only.
+    Lower,
+    /// `hi_pu` only.
+    Upper,
+}
+
+impl RowSide {
+    /// Whether the row holds the lower limit.
+    pub fn lower(self) -> bool {
+        self != RowSide::Upper
+    }
+
+    /// Whether the row holds the upper limit.
+    pub fn upper(self) -> bool {
+        self != RowSide::Lower
+    }
+
+    /// The side that holds both this one's limits and `other`'s.
+    pub fn union(self, other: RowSide) -> RowSide {
+        if self == other {
+            self
+        } else {
+            RowSide::Both
+        }
+    }
 }
 
 /// Price of falling into a voltage row's soft margin, objective units per pu and hour
@@ -296,6 +335,22 @@ pub struct VoltageRow {
 pub const VOLTAGE_MARGIN_PER_PU_H: f64 = 1.0e4;
 
 impl VoltageRow {
+    /// How far the linear model's voltage `v` is beyond the limits the row holds, pu
+    /// (negative: inside).
+    pub fn excess_pu(&self, v: f64) -> f64 {
+        let lo = if self.side.lower() {
+            self.lo_pu - v
+        } else {
+            f64::NEG_INFINITY
+        };
+        let hi = if self.side.upper() {
+            v - self.hi_pu
+        } else {
+            f64::NEG_INFINITY
+        };
+        lo.max(hi)
+    }
+
     /// The linear model's voltage at a decision, pu.
     pub fn predict(&self, x: &[f64], c_kw: f64, vset_pu: f64) -> f64 {
         let mut v = self.v0_pu

@@ -138,6 +138,22 @@ pub(super) fn run_clarabel(
     Ok(outcome)
 }
 
+/// A relaxed solve ([`DispatchProblem::solve_relaxed`]): its plan, and what rounding it
+/// needs.
+pub struct Relaxed {
+    stage: Stage,
+    fixed: Vec<Vec<Option<f64>>>,
+    stats: Stats,
+    plan: Plan,
+}
+
+impl Relaxed {
+    /// The relaxed plan (block groups unrounded).
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+}
+
 /// A solved stage: the build, its solution, and whether slack was on.
 pub(super) struct Stage {
     pub(super) built: Built,
@@ -278,6 +294,13 @@ impl DispatchProblem {
     /// [`ProblemError::Unbounded`]; `Unsolved` and `CallbackTerminated` are
     /// [`ProblemError::Solver`].
     pub fn solve_with(&self, opts: &SolveOptions) -> Result<Plan, ProblemError> {
+        let relaxed = self.solve_relaxed(opts)?;
+        self.round(relaxed, opts)
+    }
+
+    /// The relaxed solve alone (no block rounding), kept so that [`Self::round`] can
+    /// round it later without solving it again; its plan is [`Relaxed::plan`].
+    pub fn solve_relaxed(&self, opts: &SolveOptions) -> Result<Relaxed, ProblemError> {
         self.validate()?;
         let wall = Instant::now();
         let mut stats = Stats {
@@ -290,7 +313,42 @@ impl DispatchProblem {
         let fixed = self.initial_fixed();
         let stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
             .expect("slack allowed");
-        self.round_and_plan(stage, fixed, stats, wall, opts)
+        let plan = self.plan_from(&stage, &stats, wall, None);
+        Ok(Relaxed {
+            stage,
+            fixed,
+            stats,
+            plan,
+        })
+    }
+
+    /// Rounds a relaxed solve of this same problem (`opts.round_blocks`, as
+    /// [`Self::solve_with`]); its statistics count from the relaxed solve on.
+    pub fn round(&self, relaxed: Relaxed, opts: &SolveOptions) -> Result<Plan, ProblemError> {
+        let Relaxed {
+            stage,
+            fixed,
+            stats,
+            ..
+        } = relaxed;
+        let wall = Instant::now();
+        let mut plan = self.round_and_plan(stage, fixed, stats, wall, opts)?;
+        plan.solver.wall_time_s += relaxed.plan.solver.wall_time_s;
+        Ok(plan)
+    }
+
+    /// The groups shed in blocks (a plan rounds them), by index.
+    fn block_groups(&self) -> Vec<usize> {
+        (0..self.groups.len())
+            .filter(|&g| {
+                !self.groups[g].critical && matches!(self.groups[g].shed, ShedMode::Blocks { .. })
+            })
+            .collect()
+    }
+
+    /// True when some group is shed in blocks (so that a plan is rounded).
+    pub fn has_block_groups(&self) -> bool {
+        !self.block_groups().is_empty()
     }
 
     /// Block rounding (module doc) from the relaxed `stage` solved with `fixed`, for
@@ -305,11 +363,7 @@ impl DispatchProblem {
     ) -> Result<Plan, ProblemError> {
         let t_n = self.intervals();
         let mut rounding = None;
-        let block_groups: Vec<usize> = (0..self.groups.len())
-            .filter(|&g| {
-                !self.groups[g].critical && matches!(self.groups[g].shed, ShedMode::Blocks { .. })
-            })
-            .collect();
+        let block_groups = self.block_groups();
         if opts.round_blocks && !block_groups.is_empty() {
             let relaxed_plan = self.plan_from(&stage, &stats, wall, None);
             let relaxed_obj = relaxed_plan.objective.total();
@@ -374,7 +428,28 @@ impl DispatchProblem {
                 intervals: opts.round_first,
             });
         }
-        Ok(self.plan_from(&stage, &stats, wall, rounding))
+        let mut plan = self.plan_from(&stage, &stats, wall, rounding);
+        if opts.round_blocks {
+            self.snap_levels(&mut plan, opts.round_first);
+        }
+        Ok(plan)
+    }
+
+    /// Block groups on a level to 1e-7 (so not solved again) in the first `upto`
+    /// intervals (all: `None`) take the level itself.
+    fn snap_levels(&self, plan: &mut Plan, upto: Option<usize>) {
+        for g in self.block_groups() {
+            let levels = self.groups[g].shed.levels();
+            for x in plan.shed_fraction[g]
+                .iter_mut()
+                .take(upto.unwrap_or(usize::MAX))
+            {
+                let v = nearest_level(&levels, *x);
+                if (*x - v).abs() < 1e-7 {
+                    *x = v;
+                }
+            }
+        }
     }
 
     /// Turn a solved stage into a plan: polish, totals, objective, checker, binding.
@@ -661,7 +736,11 @@ impl Resolver {
                 return pr.round_and_plan(stage, pr.initial_fixed(), stats, wall, &self.opts);
             }
         }
-        Ok(pr.plan_from(&stage, &stats, wall, None))
+        let mut plan = pr.plan_from(&stage, &stats, wall, None);
+        if self.opts.round_blocks {
+            pr.snap_levels(&mut plan, self.opts.round_first);
+        }
+        Ok(plan)
     }
 }
 
