@@ -192,10 +192,9 @@ const PARALLEL_COS: f64 = 0.995;
 /// point `vset0_pu` (nominal `vset_nominal_pu`): on each side, the nodes within the
 /// screen of the limit or beyond it, nearest first, without near-parallel repeats, at
 /// most [`ROWS_PER_SIDE`]; when any node is near a limit or the set point is off its
-/// nominal, each phase's lowest and highest nodes too (the set point and a group's
-/// shedding move a phase's nodes together); and the nodes named in `keep` that are still
-/// within twice the screen. Each row holds the limit (or limits) its node was picked
-/// for.
+/// nominal, the lowest and the highest nodes too (the set point moves every node); and
+/// the nodes named in `keep` that are still within twice the screen. Each row holds the
+/// limit (or limits) its node was picked for.
 #[allow(clippy::too_many_arguments)]
 pub fn rows(
     lin: &Linearised,
@@ -257,21 +256,8 @@ pub fn rows(
         }
     }
     if active {
-        // Per phase, its lowest and highest node: shedding a group or moving the set
-        // point moves a whole phase's voltages together.
-        let phase = |n: usize| lin.nodes[n].1.rsplit('.').next().unwrap_or("");
-        for (nodes, side) in [
-            (order.iter().collect::<Vec<_>>(), RowSide::Lower),
-            (order.iter().rev().collect::<Vec<_>>(), RowSide::Upper),
-        ] {
-            let mut seen: Vec<&str> = Vec::new();
-            for &n in nodes {
-                if !seen.contains(&phase(n)) {
-                    seen.push(phase(n));
-                    add(n, side);
-                }
-            }
-        }
+        add(order[0], RowSide::Lower);
+        add(order[order.len() - 1], RowSide::Upper);
     }
     for (n, (_, name)) in lin.nodes.iter().enumerate() {
         if !keep.contains(name) {

@@ -201,6 +201,10 @@ pub(super) fn build(
     // Shortfall into the soft margin, pu, per interval with rows.
     let margin_any = pr.voltage.iter().flatten().any(|r| r.margin_pu > 0.0);
     let s_margin0 = if margin_any { alloc(t_n) } else { 0 };
+    // The reserve's point keeps the lower margin at the same price, but may give way past
+    // the limit (it is a point the plant may reach, not the one dispatched).
+    let reserve_rows = margin_any && pr.reserve.is_some();
+    let s_reserve0 = if reserve_rows { alloc(t_n) } else { 0 };
 
     let p = |t: usize, k: usize| p0 + 3 * t + k;
     let qv = |t: usize, k: usize| q0 + 3 * t + k;
@@ -283,6 +287,9 @@ pub(super) fn build(
     if margin_any {
         for t in 0..t_n {
             q[s_margin0 + t] += VOLTAGE_MARGIN_PER_PU_H * MARGIN_UNIT_PU * dt_h;
+            if reserve_rows {
+                q[s_reserve0 + t] += VOLTAGE_MARGIN_PER_PU_H * MARGIN_UNIT_PU * dt_h;
+            }
         }
     }
     if let (Some(v0), Some(vr)) = (vset0, pr.vset) {
@@ -580,7 +587,7 @@ pub(super) fn build(
                     if let Some(v0) = vset0 {
                         row.push((v0 + t, -vr.d_vset));
                     }
-                    row.push((s_margin0 + t, -MARGIN_UNIT_PU));
+                    row.push((s_reserve0 + t, -MARGIN_UNIT_PU));
                     ineq.push(&row, k1 - vr.lo_pu - vr.margin_pu);
                 }
                 for upper in [true, false] {
@@ -665,6 +672,9 @@ pub(super) fn build(
                     .fold(f64::INFINITY, f64::min)
             });
             ineq.push(&[(s_margin0 + t, -1.0)], 0.0);
+            if reserve_rows {
+                ineq.push(&[(s_reserve0 + t, -1.0)], 0.0);
+            }
             if margin.is_finite() {
                 ineq.push(&[(s_margin0 + t, 1.0)], margin / MARGIN_UNIT_PU);
             }
