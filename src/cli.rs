@@ -110,6 +110,12 @@ pub enum RawCommand {
     /// The day end to end: day-ahead plan, closed-loop day with the real-time scheduler
     /// and the plant, report (intervals.csv, summary.json, fig6.svg, report.html).
     Run(crate::run::RunArgs),
+    /// The real-time scheduler as an HTTP service (JSON): day-ahead plan, dispatch,
+    /// limits, state, metrics; journaled in --state-dir.
+    Serve(crate::serve::ServeArgs),
+    /// Drives a running `gfems serve` with the plant's measurements of a day and compares
+    /// its dispatches with the in-process scheduler's (`gfems run`'s).
+    Replay(crate::replay::ReplayArgs),
     /// EMT simulation of an event (the paper's load step, Fig. 4): waveforms.csv,
     /// metrics.json, waveforms.svg.
     Simulate(crate::simulate::SimulateArgs),
@@ -123,6 +129,9 @@ pub enum RawCommand {
 /// Raw benchmark subcommands.
 #[derive(Debug, Subcommand)]
 pub enum RawBench {
+    /// p50/p99 latency of a running `gfems serve`'s /v1/dispatch at given request rates
+    /// through a replayed day (bounded: stops by itself).
+    Serve(crate::replay::BenchServeArgs),
     /// Snapshot solves and a quasi-static time series on a feeder, taps fixed.
     Powerflow {
         /// The master .dss file.
@@ -191,6 +200,12 @@ pub enum Config {
     Plan(PlanConfig),
     /// `gfems run`.
     Run(crate::run::RunConfig),
+    /// `gfems serve`.
+    Serve(crate::serve::ServeConfig),
+    /// `gfems replay`.
+    Replay(crate::replay::ReplayConfig),
+    /// `gfems bench serve`.
+    BenchServe(crate::replay::BenchServeConfig),
     /// `gfems simulate`.
     Simulate(crate::simulate::SimulateConfig),
     /// `gfems bench emt`.
@@ -403,6 +418,11 @@ impl Config {
                 })
             }
             RawCommand::Run(a) => Config::Run(a.check()?),
+            RawCommand::Serve(a) => Config::Serve(a.check()?),
+            RawCommand::Replay(a) => Config::Replay(a.check()?),
+            RawCommand::Bench {
+                what: RawBench::Serve(a),
+            } => Config::BenchServe(a.check()?),
             RawCommand::Simulate(a) => Config::Simulate(a.check()?),
             RawCommand::Calibrate {
                 scenario,

@@ -22,6 +22,9 @@ pub fn run(config: Config) -> Result<()> {
         Config::Calibrate(c) => calibrate(&c),
         Config::Plan(c) => plan(&c),
         Config::Run(c) => crate::run::run(c),
+        Config::Serve(c) => crate::serve::run(c),
+        Config::Replay(c) => crate::replay::replay(c),
+        Config::BenchServe(c) => crate::replay::bench(c),
         Config::Simulate(c) => crate::simulate::run(c),
         Config::BenchEmt(c) => crate::simulate::bench(&c),
     }

@@ -8,7 +8,9 @@
 mod cli;
 mod commands;
 mod output;
+mod replay;
 mod run;
+mod serve;
 mod simulate;
 
 use std::process::ExitCode;

@@ -33,9 +33,9 @@ fn default_scenario() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/default.toml")
 }
 
-/// `gfems run` arguments.
+/// The day's inputs, shared by `gfems run`, `serve` and `replay`.
 #[derive(Debug, Args)]
-pub struct RunArgs {
+pub struct DayArgs {
     /// Scenario file (TOML); default: scenarios/default.toml.
     #[arg(long)]
     scenario: Option<PathBuf>,
@@ -43,7 +43,8 @@ pub struct RunArgs {
     /// of each horizon; default: the scenario's `ems.load_profile`.
     #[arg(long)]
     forecast_load: Option<PathBuf>,
-    /// Actual load profile (per unit) the plant runs on; default: the scenario's
+    /// Actual load profile (per unit) the plant runs on (its within-interval variation
+    /// is what the real-time plans cover); default: the scenario's
     /// `ems.actual_load_profile`, else the forecast.
     #[arg(long)]
     actual_load: Option<PathBuf>,
@@ -57,15 +58,6 @@ pub struct RunArgs {
     /// Unbalance limit model (default: the scenario's).
     #[arg(long, value_parser = ["puf", "sequence"])]
     limit: Option<String>,
-    /// Output folder (created if missing).
-    #[arg(long, default_value = "out/run")]
-    out: PathBuf,
-    /// Write into an output folder that holds another command's outputs.
-    #[arg(long)]
-    force: bool,
-    /// Continue the run whose journal is in the output directory.
-    #[arg(long)]
-    resume: bool,
     /// Plant step, s (overrides `ems.plant_step_s`; must divide the dispatch interval).
     #[arg(long)]
     plant_step_s: Option<f64>,
@@ -75,28 +67,23 @@ pub struct RunArgs {
     /// Dispatch window `HH:MM-HH:MM` (overrides `ems.window_start`/`window_end`).
     #[arg(long)]
     window: Option<String>,
-    /// Stop after this many intervals of the day as if interrupted (the journal is
-    /// kept; `--resume` continues).
-    #[arg(long, hide = true)]
-    stop_after: Option<usize>,
 }
 
-/// Checked `run` arguments.
-#[derive(Debug)]
-pub struct RunConfig {
-    scenario: Scenario,
-    profiles: [PathBuf; 4],
-    limit: LimitModel,
-    out: OutDir,
-    resume: bool,
-    stop_after: Option<usize>,
+/// The checked inputs of a day: the scenario with the command line's overrides, the four
+/// profiles (read and checked), the limit model.
+#[derive(Debug, Clone)]
+pub struct Day {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Forecast load, actual load, forecast PV, actual PV.
+    pub profiles: [PathBuf; 4],
+    /// The unbalance limit model.
+    pub limit: LimitModel,
 }
 
-const ROLES: [&str; 4] = ["forecast_load", "actual_load", "forecast_pv", "actual_pv"];
-
-impl RunArgs {
-    /// Reads the scenario, applies the overrides and checks everything before work.
-    pub fn check(self) -> Result<RunConfig> {
+impl DayArgs {
+    /// Reads the scenario, applies the overrides and checks every profile before work.
+    pub fn check(self) -> Result<Day> {
         let path = self.scenario.unwrap_or_else(default_scenario);
         if !path.is_file() {
             bail!("scenario file {} does not exist", display_path(&path));
@@ -171,6 +158,49 @@ impl RunArgs {
             Some(_) => LimitModel::Puf,
             None => s.ems.limit,
         };
+        Ok(Day {
+            scenario: s,
+            profiles,
+            limit,
+        })
+    }
+}
+
+/// `gfems run` arguments.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    day: DayArgs,
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "out/run")]
+    out: PathBuf,
+    /// Write into an output folder that holds another command's outputs.
+    #[arg(long)]
+    force: bool,
+    /// Continue the run whose journal is in the output directory.
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this many intervals of the day as if interrupted (the journal is
+    /// kept; `--resume` continues).
+    #[arg(long, hide = true)]
+    stop_after: Option<usize>,
+}
+
+/// Checked `run` arguments.
+#[derive(Debug)]
+pub struct RunConfig {
+    day: Day,
+    out: OutDir,
+    resume: bool,
+    stop_after: Option<usize>,
+}
+
+const ROLES: [&str; 4] = ["forecast_load", "actual_load", "forecast_pv", "actual_pv"];
+
+impl RunArgs {
+    /// Reads the scenario, applies the overrides and checks everything before work.
+    pub fn check(self) -> Result<RunConfig> {
+        let day = self.day.check()?;
         let out = OutDir::open(&self.out, "run", self.force)?;
         if self.resume && !self.out.join(JOURNAL).is_file() {
             bail!(
@@ -179,9 +209,7 @@ impl RunArgs {
             );
         }
         Ok(RunConfig {
-            scenario: s,
-            profiles,
-            limit,
+            day,
             out,
             resume: self.resume,
             stop_after: self.stop_after,
@@ -207,9 +235,9 @@ fn fnv(h: &mut u64, bytes: &[u8]) {
     }
 }
 
-/// What the run's results depend on: the scenario (every value), the limit model and
+/// What a day's results depend on: the scenario (every value), the limit model and
 /// the profiles' contents.
-fn fingerprint(c: &RunConfig) -> Result<String> {
+pub fn fingerprint(c: &Day) -> Result<String> {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     let mut s = c.scenario.clone();
     s.origin = PathBuf::new();
@@ -228,13 +256,9 @@ fn fingerprint(c: &RunConfig) -> Result<String> {
 /// Reads the journal: the records of the finished intervals, in order. A last line cut
 /// short by a kill is dropped (and cut from the file).
 fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecord>> {
-    let f = std::fs::File::open(path).with_context(|| format!("opening {}", display_path(path)))?;
-    let mut lines = std::io::BufReader::new(f).lines();
-    let first = lines
-        .next()
-        .transpose()
-        .with_context(|| format!("reading {}", display_path(path)))?
-        .with_context(|| format!("{}: empty journal", display_path(path)))?;
+    let (first, lines) = read_journal_lines(path, |line| {
+        IntervalRecord::from_line(line).map_err(|e| e.to_string())
+    })?;
     let h = JournalHeader::from_line(&first)
         .with_context(|| format!("{}:1: not a gfems run journal", display_path(path)))?;
     if h != *header {
@@ -248,29 +272,50 @@ fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecor
         );
     }
     let mut records: Vec<IntervalRecord> = Vec::new();
+    for (i, r) in lines.into_iter().enumerate() {
+        if r.interval != records.len() {
+            bail!(
+                "{}:{}: interval {} where {} was expected",
+                display_path(path),
+                i + 2,
+                r.interval,
+                records.len()
+            );
+        }
+        records.push(r);
+    }
+    Ok(records)
+}
+
+/// Reads a journal of JSON lines: its first line (the header) and the records after it,
+/// each decoded by `parse`. A last line cut short by a kill (one `parse` refuses) is
+/// dropped and cut from the file; any other line `parse` refuses is an error naming it.
+pub(crate) fn read_journal_lines<T>(
+    path: &Path,
+    mut parse: impl FnMut(&str) -> std::result::Result<T, String>,
+) -> Result<(String, Vec<T>)> {
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", display_path(path)))?;
+    let mut lines = std::io::BufReader::new(f).lines();
+    let first = lines
+        .next()
+        .transpose()
+        .with_context(|| format!("reading {}", display_path(path)))?
+        .with_context(|| format!("{}: empty journal", display_path(path)))?;
     let mut good_bytes = first.len() + 1;
     let all: Vec<String> = lines
         .collect::<std::io::Result<_>>()
         .with_context(|| format!("reading {}", display_path(path)))?;
     let n = all.len();
+    let mut records = Vec::with_capacity(n);
     for (i, line) in all.into_iter().enumerate() {
-        match IntervalRecord::from_line(&line) {
+        match parse(&line) {
             Ok(r) => {
-                if r.interval != records.len() {
-                    bail!(
-                        "{}:{}: interval {} where {} was expected",
-                        display_path(path),
-                        i + 2,
-                        r.interval,
-                        records.len()
-                    );
-                }
                 good_bytes += line.len() + 1;
                 records.push(r);
             }
             Err(e) if i + 1 == n => {
                 eprintln!(
-                    "gfems: {}:{}: dropping an interval cut short ({e})",
+                    "gfems: {}:{}: dropping a record cut short ({e})",
                     display_path(path),
                     i + 2
                 );
@@ -284,27 +329,27 @@ fn read_journal(path: &Path, header: &JournalHeader) -> Result<Vec<IntervalRecor
         .with_context(|| format!("opening {}", display_path(path)))?;
     f.set_len(good_bytes as u64)
         .with_context(|| format!("truncating {}", display_path(path)))?;
-    Ok(records)
+    Ok((first, records))
 }
 
 /// Appends lines to the journal, each flushed and synced.
-struct Journal {
+pub(crate) struct Journal {
     file: std::fs::File,
     path: PathBuf,
 }
 
 impl Journal {
-    fn create(path: &Path, header: &JournalHeader) -> Result<Self> {
+    pub(crate) fn create(path: &Path, header: &str) -> Result<Self> {
         let mut j = Self {
             file: std::fs::File::create(path)
                 .with_context(|| format!("creating {}", display_path(path)))?,
             path: path.to_path_buf(),
         };
-        j.append_line(&header.to_line())?;
+        j.append_line(header)?;
         Ok(j)
     }
 
-    fn open(path: &Path) -> Result<Self> {
+    pub(crate) fn open(path: &Path) -> Result<Self> {
         Ok(Self {
             file: std::fs::OpenOptions::new()
                 .append(true)
@@ -314,7 +359,7 @@ impl Journal {
         })
     }
 
-    fn append_line(&mut self, line: &str) -> Result<()> {
+    pub(crate) fn append_line(&mut self, line: &str) -> Result<()> {
         let mut text = String::with_capacity(line.len() + 1);
         text.push_str(line);
         text.push('\n');
@@ -375,7 +420,7 @@ impl Progress {
 
 /// The EMT window model for `gfems run`: the plant crate's grid-forming BESS EMT model
 /// when `ems.emt_window_s` > 0, else none (phasor only).
-fn emt_window(s: &Scenario) -> Box<dyn EmtWindow> {
+pub(crate) fn emt_window(s: &Scenario) -> Box<dyn EmtWindow> {
     if s.ems.emt_window_s > 0.0 {
         Box::new(ems::emt_window::BessEmtWindow::new(s))
     } else {
@@ -386,19 +431,19 @@ fn emt_window(s: &Scenario) -> Box<dyn EmtWindow> {
 /// Runs `gfems run`.
 pub fn run(c: RunConfig) -> Result<()> {
     let t0 = Instant::now();
-    let s = &c.scenario;
-    let [fl, al, fp, ap] = &c.profiles;
+    let s = &c.day.scenario;
+    let [fl, al, fp, ap] = &c.day.profiles;
     eprintln!(
         "gfems: {} ({}), limit {}: forecast {} + {}, actual {} + {}",
         s.name,
         s.config_label(),
-        crate::cli::limit_name(c.limit),
+        crate::cli::limit_name(c.day.limit),
         display_path(fl),
         display_path(fp),
         display_path(al),
         display_path(ap)
     );
-    let da = ems::day_ahead::plan(s, fl, fp, Some(c.limit)).context("day-ahead planning")?;
+    let da = ems::day_ahead::plan(s, fl, fp, Some(c.day.limit)).context("day-ahead planning")?;
     let da_s = t0.elapsed().as_secs_f64();
     let mut cl = ClosedLoop::new(s, da.clone(), al, ap, emt_window(s))
         .context("setting up the closed loop")?;
@@ -406,7 +451,7 @@ pub fn run(c: RunConfig) -> Result<()> {
     let header = JournalHeader {
         journal: "gfems run".into(),
         schema_version: 1,
-        fingerprint: fingerprint(&c)?,
+        fingerprint: fingerprint(&c.day)?,
         intervals: n,
     };
     let jpath = c.out.join(JOURNAL);
@@ -420,11 +465,16 @@ pub fn run(c: RunConfig) -> Result<()> {
         (r, Journal::open(&jpath)?)
     } else {
         c.out.claim()?;
-        (Vec::new(), Journal::create(&jpath, &header)?)
+        (Vec::new(), Journal::create(&jpath, &header.to_line())?)
     };
     if let Some(last) = records.last() {
-        let st: RealTimeState = last.state.clone();
-        cl.restore(st, last.hardware.clone());
+        let st: RealTimeState = last.state.clone().with_context(|| {
+            format!(
+                "{}: a record without the scheduler's state",
+                display_path(&jpath)
+            )
+        })?;
+        cl.restore(st, last.hardware.clone())?;
     }
     let from_journal = records.len();
     let mut progress = Progress::new(n);
@@ -453,9 +503,9 @@ pub fn run(c: RunConfig) -> Result<()> {
         progress.update(r.interval + 1, &r, shed_kwh, violations);
         records.push(r);
     }
-    let (updated, rebuilt, full) = cl.real_time().solver_counts();
+    let (updated, rebuilt, full) = cl.operator().real_time().solver_counts();
     let mut profiles = BTreeMap::new();
-    for (p, role) in c.profiles.iter().zip(ROLES) {
+    for (p, role) in c.day.profiles.iter().zip(ROLES) {
         profiles.insert(role.to_string(), display_path(p));
     }
     let group_names = da.group_names.clone();

@@ -373,15 +373,13 @@ pub fn puf_limit(s: &Scenario, feeder: &Network) -> Result<f64, DayAheadError> {
 
 /// A profile over the scenario's window, resampled to the dispatch interval `dt` and to
 /// the plant step `step_s` (the file read once).
-fn read(
-    path: &Path,
-    kind: ProfileKind,
+fn resample(
+    p: &profile::Profile,
     s: &Scenario,
     dt: f64,
     step_s: f64,
 ) -> Result<(Resampled, Resampled), DayAheadError> {
-    let p = profile::read_profile(path, kind).map_err(Box::new)?;
-    let w = window_for(s, &p)?;
+    let w = window_for(s, p)?;
     Ok((
         p.resample(&w, dt).map_err(Box::new)?,
         p.resample(&w, step_s).map_err(Box::new)?,
@@ -498,13 +496,29 @@ pub fn plan(
     limit: Option<LimitModel>,
 ) -> Result<DayAhead, DayAheadError> {
     let t0 = Instant::now();
+    let load = profile::read_profile(load_csv, ProfileKind::LoadPerUnit).map_err(Box::new)?;
+    let pv = profile::read_profile(pv_csv, ProfileKind::PvPerUnit).map_err(Box::new)?;
+    let mut d = plan_profiles(s, &load, &pv, limit)?;
+    d.wall_s = t0.elapsed().as_secs_f64();
+    Ok(d)
+}
+
+/// Plans a day on profiles already read and checked (a per-unit load and a per-unit PV
+/// profile: [`profile::parse_profile`]).
+pub fn plan_profiles(
+    s: &Scenario,
+    load: &profile::Profile,
+    pv: &profile::Profile,
+    limit: Option<LimitModel>,
+) -> Result<DayAhead, DayAheadError> {
+    let t0 = Instant::now();
     let limit = limit.unwrap_or(s.ems.limit);
     let feeder = crate::limits::islanded_feeder(s).map_err(Box::new)?;
     let groups = groups_for(s, &feeder);
     let dt = s.ems.interval_s;
     let step_s = s.ems.plant_step_s.min(dt);
-    let (load, load_s) = read(load_csv, ProfileKind::LoadPerUnit, s, dt, step_s)?;
-    let (pv, pv_s) = read(pv_csv, ProfileKind::PvPerUnit, s, dt, step_s)?;
+    let (load, load_s) = resample(load, s, dt, step_s)?;
+    let (pv, pv_s) = resample(pv, s, dt, step_s)?;
     let (mut pr, demand) = build_problem(s, &feeder, &groups, &load, &pv)?;
     let nominal: Vec<[f64; 3]> = groups::nominal_per_phase(&feeder, &groups)
         .map_err(Box::new)?

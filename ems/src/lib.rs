@@ -11,6 +11,8 @@
 //! - [`real_time`]: the receding-horizon re-plan at every dispatch interval;
 //! - [`hardware`]: the closed loop's plant as the hardware and its protection run it
 //!   (BMS, current limits, UFLS, frequency-watt, blackouts);
+//! - [`scheduler`]: the real-time scheduler as a state machine of requests and answers
+//!   (what `gfems run` and `gfems serve` drive);
 //! - [`verify`]: the closed loop over the day with the plant, and its violations;
 //! - [`voltage`]: node voltages linearised in the operator's decisions, for the plan;
 //! - [`emt_window`]: EMT windows at the dispatch steps on the BESS EMT model;
@@ -32,6 +34,7 @@ pub mod real_time;
 pub mod report;
 pub mod run_report;
 pub mod scenario;
+pub mod scheduler;
 pub mod svg;
 pub mod variation;
 pub mod verify;

@@ -188,6 +188,10 @@ pub struct RealTimeState {
     pub holds: Vec<Hold>,
     /// PV set point in force (the last dispatch's), kW; `None` before the first.
     pub pv_setpoint_kw: Option<f64>,
+    /// The model's prediction of the interval dispatched and not yet observed (what
+    /// [`RealTime::observe`] compares the measurement with); `None` once observed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pending: Option<Pending>,
 }
 
 /// The present interval as it actually is.
@@ -307,11 +311,14 @@ pub struct Dispatch {
 
 /// The model's prediction of the dispatched interval: BESS P (kW) and Q (kvar) per phase
 /// without the bias, and the plan's SOC at its start and end (%).
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    p_kw: [f64; 3],
-    q_kvar: [f64; 3],
-    soc_pct: [f64; 2],
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Pending {
+    /// BESS active power per phase, kW (the model's, without the bias).
+    pub p_kw: [f64; 3],
+    /// BESS reactive power per phase, kvar.
+    pub q_kvar: [f64; 3],
+    /// The plan's SOC at the interval's start and end, %.
+    pub soc_pct: [f64; 2],
 }
 
 /// The real-time scheduler (module doc).
@@ -330,8 +337,6 @@ pub struct RealTime {
     /// priority of a sheddable group times the discharge efficiency).
     value_floor: f64,
     times: Vec<String>,
-    /// Model prediction (without bias) of the dispatched interval, for [`RealTime::observe`].
-    pending: Option<Pending>,
     /// Regulator taps measured on the plant (SCADA), for the model of the next dispatch;
     /// `None`: the taps solved before the day.
     taps: Option<Vec<f64>>,
@@ -379,6 +384,7 @@ impl RealTime {
                 da.problem.groups.len()
             ],
             pv_setpoint_kw: None,
+            pending: None,
         };
         let times = da
             .times
@@ -410,7 +416,6 @@ impl RealTime {
             }),
             state,
             times,
-            pending: None,
             taps: None,
             vplan,
             v_nominal_pu: s.bess.v_setpoint_pu,
@@ -455,10 +460,30 @@ impl RealTime {
         &self.state
     }
 
-    /// Continues from a saved state.
+    /// Continues from a saved state (after an observed interval, or after a dispatch
+    /// whose measurement is still to come: [`RealTimeState::pending`]).
     pub fn restore(&mut self, state: RealTimeState) {
         self.state = state;
-        self.pending = None;
+    }
+
+    /// Interval start times of the window (local ISO 8601).
+    pub fn times(&self) -> &[String] {
+        &self.times
+    }
+
+    /// The regulator taps last measured ([`RealTime::set_measured_taps`]).
+    pub fn measured_taps(&self) -> Option<&[f64]> {
+        self.taps.as_deref()
+    }
+
+    /// Regulators of the plant model (the length of a tap list).
+    pub fn regulator_count(&self) -> usize {
+        self.model0.pf.tap_positions().len()
+    }
+
+    /// Forgets the measured taps (the model starts from the taps solved before the day).
+    pub fn clear_measured_taps(&mut self) {
+        self.taps = None;
     }
 
     /// Solver counters: (data updated in place, solver rebuilt, full solves).
@@ -819,7 +844,7 @@ impl RealTime {
         };
         self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
         let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
-        self.pending = Some(Pending {
+        self.state.pending = Some(Pending {
             p_kw: model_st.p_kw,
             q_kvar: model_st.q_kvar,
             soc_pct: [plan.soc_pct[0], plan.soc_pct[1]],
@@ -865,7 +890,7 @@ impl RealTime {
             p_kw: p,
             q_kvar: q,
             soc_pct,
-        }) = self.pending.take()
+        }) = st.pending.take()
         {
             plan_soc = soc_pct;
             for k in 0..3 {

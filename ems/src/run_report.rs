@@ -466,7 +466,7 @@ pub fn summarize(records: &[IntervalRecord], x: &SummaryInputs<'_>) -> Summary {
             p_err = p_err.max((r.measured.p_mean_kw[k] - r.dispatch.predicted_p_kw[k]).abs());
         }
     }
-    let s = last.map(|r| r.state.clone());
+    let s = last.and_then(|r| r.state.clone());
     let evs = events(records);
     let count = |k: EventKind| evs.iter().filter(|e| e.kind == k).count();
     let mut ev_by_kind: BTreeMap<String, usize> = BTreeMap::new();

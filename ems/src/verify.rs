@@ -37,8 +37,9 @@ use crate::day_ahead::{self, DayAhead, DayAheadError, PlanningPlant};
 use crate::groups::{self, GroupDemand, GroupError};
 use crate::hardware::{Charge, Event, Hardware, HardwareSettings, HardwareState, StepIn};
 use crate::profile::{self, ProfileError, ProfileKind, Resampled};
-use crate::real_time::{Actual, Dispatch, Measured, RealTime, RealTimeError, RealTimeState};
+use crate::real_time::{Dispatch, Measured, RealTimeError, RealTimeState};
 use crate::scenario::Scenario;
+use crate::scheduler::{DispatchRequest, GroupLoad, Operator, Scheduler, SchedulerError};
 use crate::variation::Variation;
 use num_complex::Complex64;
 use std::path::Path;
@@ -59,6 +60,15 @@ pub enum VerifyError {
     /// The real-time scheduler failed.
     #[error(transparent)]
     RealTime(#[from] Box<RealTimeError>),
+    /// The scheduler refused a request or failed.
+    #[error("closed loop, interval {interval}: {source}")]
+    Scheduler {
+        /// Interval index.
+        interval: usize,
+        /// Cause.
+        #[source]
+        source: Box<SchedulerError>,
+    },
     /// The plant failed at a step.
     #[error("closed loop, interval {interval}, step at {time}: plant: {message}")]
     Plant {
@@ -239,8 +249,8 @@ pub struct IntervalRecord {
     pub measured: Measured,
     /// Limits exceeded.
     pub violations: Vec<Violation>,
-    /// The scheduler's state after the interval.
-    pub state: RealTimeState,
+    /// The scheduler's state after the interval (none from a remote scheduler).
+    pub state: Option<RealTimeState>,
     /// The hardware's state after the interval (SOC, breakers, taps, allowance).
     pub hardware: HardwareState,
     /// Protective actions, limits reached and blackouts that started in the interval.
@@ -367,26 +377,141 @@ impl StepInput {
     }
 }
 
-/// The closed loop of a day (module doc).
-pub struct ClosedLoop {
-    rt: RealTime,
+/// The actual day the plant runs on: per interval the scheduler's request (demand per
+/// group, PV available), per plant step the plant's inputs.
+#[derive(Debug, Clone)]
+pub struct ActualDay {
+    requests: Vec<DispatchRequest>,
+    steps: Vec<StepInput>,
+    times: Vec<String>,
+    step_s: f64,
+    steps_per_interval: usize,
+}
+
+impl ActualDay {
+    /// Reads the actual load and PV profiles (per unit) over the scenario's window.
+    pub fn read(s: &Scenario, actual_load: &Path, actual_pv: &Path) -> Result<Self, VerifyError> {
+        let settings = VerifySettings::from_scenario(s);
+        let feeder = crate::limits::islanded_feeder(s)
+            .map_err(|e| Box::new(DayAheadError::from(Box::new(e))))?;
+        let groups = day_ahead::groups_for(s, &feeder);
+        let nominal_g = groups::nominal_per_phase(&feeder, &groups).map_err(Box::new)?;
+        let nominal: Vec<[f64; 3]> = nominal_g.iter().map(|g| g.p_kw).collect();
+        let dt = s.ems.interval_s;
+        let dts = (dt, settings.step_s);
+        let (load_i, load_s) = read(actual_load, ProfileKind::LoadPerUnit, s, dts)?;
+        let (pv_i, pv_s) = read(actual_pv, ProfileKind::PvPerUnit, s, dts)?;
+        let n = load_i.len();
+        if pv_i.len() != n {
+            return Err(VerifyError::Input(format!(
+                "the actual load {} gives {n} intervals and the PV {} gives {}",
+                load_i.file.display(),
+                pv_i.file.display(),
+                pv_i.len(),
+            )));
+        }
+        let ns = settings.steps_per_interval;
+        if load_s.len() < n * ns || pv_s.len() < n * ns {
+            return Err(VerifyError::Input(format!(
+                "{} steps of {} s needed, the actual profiles give {} and {}",
+                n * ns,
+                settings.step_s,
+                load_s.len(),
+                pv_s.len()
+            )));
+        }
+        let pv_kva = s.pv.as_ref().map_or(0.0, |p| p.kva);
+        let d_i = groups::demand_from_profile(&nominal_g, &load_i).map_err(Box::new)?;
+        let pv_avail_i = pv_i.pv_available_kw(pv_kva).unwrap_or_else(|| vec![0.0; n]);
+        let times: Vec<String> = (0..n).map(|t| iso(load_i.interval_start(t))).collect();
+        let requests = (0..n)
+            .map(|t| DispatchRequest {
+                time: times[t].clone(),
+                previous: None,
+                groups: d_i
+                    .iter()
+                    .map(|g| GroupLoad {
+                        name: g.group.name.clone(),
+                        p_kw: g.p_kw[t],
+                        q_kvar: g.q_kvar[t],
+                    })
+                    .collect(),
+                pv_avail_kw: pv_avail_i[t],
+                regulator_taps: None,
+            })
+            .collect();
+        let d_s = groups::demand_from_profile(&nominal_g, &load_s).map_err(Box::new)?;
+        let pv_avail_s = pv_s
+            .pv_available_kw(pv_kva)
+            .unwrap_or_else(|| vec![0.0; pv_s.len()]);
+        let steps: Vec<StepInput> = (0..n * ns)
+            .map(|j| StepInput {
+                time: iso(load_s.interval_start(j)),
+                multipliers: multipliers(&d_s, &nominal, j),
+                group_kw: d_s.iter().map(|g| g.p_kw[j].iter().sum()).collect(),
+                pv_avail_kw: pv_avail_s[j],
+            })
+            .collect();
+        Ok(Self {
+            requests,
+            steps,
+            times,
+            step_s: settings.step_s,
+            steps_per_interval: ns,
+        })
+    }
+
+    /// Intervals in the window.
+    pub fn intervals(&self) -> usize {
+        self.requests.len()
+    }
+
+    /// The scheduler's request of interval `t` (without the measurement before it and
+    /// the taps, which the closed loop adds).
+    pub fn request(&self, t: usize) -> &DispatchRequest {
+        &self.requests[t]
+    }
+
+    /// The day's own within-interval variation (steps against interval means) at the
+    /// scenario's quantile: what the real-time plans cover.
+    pub fn variation(&self, s: &Scenario) -> Variation {
+        let load_kw: Vec<f64> = self.steps.iter().map(|x| x.group_kw.iter().sum()).collect();
+        let pv_kw: Vec<f64> = self.steps.iter().map(|x| x.pv_avail_kw).collect();
+        Variation::of_steps(
+            &load_kw,
+            &pv_kw,
+            self.steps_per_interval,
+            self.step_s,
+            s.ems.reserve_quantile,
+            (s.bess.charge_efficiency, s.bess.discharge_efficiency),
+        )
+    }
+}
+
+/// The closed loop of a day (module doc), with the in-process scheduler ([`Operator`]) or
+/// another [`Scheduler`] standing in for it.
+pub struct ClosedLoop<S: Scheduler = Operator> {
+    sched: S,
+    /// The next interval to run.
+    next: usize,
+    /// The shed fractions and the PV set point in force (the last dispatch's).
+    last_shed: Vec<f64>,
+    last_pv_setpoint_kw: Option<f64>,
     plant: PlanningPlant,
     /// The plant as solved at construction (voltages, regulator taps): every interval
     /// starts from it, so that an interval depends on nothing the power flow carried.
     plant0: PlanningPlant,
     settings: VerifySettings,
-    actual: Vec<Actual>,
-    steps: Vec<StepInput>,
-    times: Vec<String>,
+    day: ActualDay,
     emt: Box<dyn EmtWindow>,
     hw: Hardware,
 }
 
-impl std::fmt::Debug for ClosedLoop {
+impl<S: Scheduler> std::fmt::Debug for ClosedLoop<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ClosedLoop")
-            .field("intervals", &self.actual.len())
-            .field("next", &self.rt.state().next_interval)
+            .field("intervals", &self.day.intervals())
+            .field("next", &self.next)
             .finish()
     }
 }
@@ -426,9 +551,10 @@ fn iso(t: chrono::NaiveDateTime) -> String {
     t.format("%Y-%m-%dT%H:%M:%S").to_string()
 }
 
-impl ClosedLoop {
+impl ClosedLoop<Operator> {
     /// The closed loop of the day planned in `da` on the scenario's plant, driven by the
-    /// actual load and PV profiles (per unit, on their own date's window).
+    /// actual load and PV profiles (per unit, on their own date's window), with the
+    /// in-process scheduler covering the actual profiles' within-interval variation.
     pub fn new(
         s: &Scenario,
         da: DayAhead,
@@ -436,60 +562,43 @@ impl ClosedLoop {
         actual_pv: &Path,
         emt: Box<dyn EmtWindow>,
     ) -> Result<Self, VerifyError> {
+        let day = ActualDay::read(s, actual_load, actual_pv)?;
+        let n = da.problem.intervals();
+        if day.intervals() != n {
+            return Err(VerifyError::Input(format!(
+                "the day-ahead plan has {n} intervals, the actual profiles {} ({} and {})",
+                day.intervals(),
+                actual_load.display(),
+                actual_pv.display()
+            )));
+        }
+        let variation = day.variation(s);
+        let op = Operator::new(s, da, variation).map_err(|e| VerifyError::Scheduler {
+            interval: 0,
+            source: Box::new(e),
+        })?;
+        Self::with_scheduler(s, day, op, emt)
+    }
+
+    /// The in-process scheduler.
+    pub fn operator(&self) -> &Operator {
+        &self.sched
+    }
+}
+
+impl<S: Scheduler> ClosedLoop<S> {
+    /// The closed loop of the actual day `day` on the scenario's plant, dispatched by
+    /// `sched`.
+    pub fn with_scheduler(
+        s: &Scenario,
+        day: ActualDay,
+        sched: S,
+        emt: Box<dyn EmtWindow>,
+    ) -> Result<Self, VerifyError> {
         let settings = VerifySettings::from_scenario(s);
         let feeder = crate::limits::islanded_feeder(s)
             .map_err(|e| Box::new(DayAheadError::from(Box::new(e))))?;
         let groups = day_ahead::groups_for(s, &feeder);
-        let nominal_g = groups::nominal_per_phase(&feeder, &groups).map_err(Box::new)?;
-        let nominal: Vec<[f64; 3]> = nominal_g.iter().map(|g| g.p_kw).collect();
-        let dt = s.ems.interval_s;
-        let dts = (dt, settings.step_s);
-        let (load_i, load_s) = read(actual_load, ProfileKind::LoadPerUnit, s, dts)?;
-        let (pv_i, pv_s) = read(actual_pv, ProfileKind::PvPerUnit, s, dts)?;
-        let n = da.problem.intervals();
-        if load_i.len() != n || pv_i.len() != n {
-            return Err(VerifyError::Input(format!(
-                "the day-ahead plan has {n} intervals, the actual load {} ({}) and PV {} ({})",
-                load_i.len(),
-                load_i.file.display(),
-                pv_i.len(),
-                pv_i.file.display()
-            )));
-        }
-        let ns = settings.steps_per_interval;
-        if load_s.len() < n * ns || pv_s.len() < n * ns {
-            return Err(VerifyError::Input(format!(
-                "{} steps of {} s needed, the actual profiles give {} and {}",
-                n * ns,
-                settings.step_s,
-                load_s.len(),
-                pv_s.len()
-            )));
-        }
-        let pv_kva = s.pv.as_ref().map_or(0.0, |p| p.kva);
-        let d_i = groups::demand_from_profile(&nominal_g, &load_i).map_err(Box::new)?;
-        let pv_avail_i = pv_i.pv_available_kw(pv_kva).unwrap_or_else(|| vec![0.0; n]);
-        let actual: Vec<Actual> = (0..n)
-            .map(|t| Actual {
-                p_kw: d_i.iter().map(|g| g.p_kw[t]).collect(),
-                q_kvar: d_i.iter().map(|g| g.q_kvar[t]).collect(),
-                multipliers: multipliers(&d_i, &nominal, t),
-                pv_avail_kw: pv_avail_i[t],
-            })
-            .collect();
-        let d_s = groups::demand_from_profile(&nominal_g, &load_s).map_err(Box::new)?;
-        let pv_avail_s = pv_s
-            .pv_available_kw(pv_kva)
-            .unwrap_or_else(|| vec![0.0; pv_s.len()]);
-        let steps: Vec<StepInput> = (0..n * ns)
-            .map(|j| StepInput {
-                time: iso(load_s.interval_start(j)),
-                multipliers: multipliers(&d_s, &nominal, j),
-                group_kw: d_s.iter().map(|g| g.p_kw[j].iter().sum()).collect(),
-                pv_avail_kw: pv_avail_s[j],
-            })
-            .collect();
-        let times = (0..n).map(|t| iso(load_i.interval_start(t))).collect();
         let mut plant = PlanningPlant::new(s, &feeder, &groups).map_err(Box::new)?;
         plant.pf.solve().map_err(|e| VerifyError::Plant {
             interval: 0,
@@ -500,39 +609,28 @@ impl ClosedLoop {
         let hw_settings = HardwareSettings::new(s, &groups).map_err(VerifyError::Input)?;
         let soc0_kwh = s.bess.energy_kwh * s.bess.soc_initial_pct / 100.0;
         let hw = Hardware::new(hw_settings, soc0_kwh, &plant);
-        let mut rt = RealTime::new(s, &feeder, &groups, da).map_err(Box::new)?;
-        // The plans cover the actual profiles' own within-interval variation.
-        let load_kw: Vec<f64> = steps.iter().map(|x| x.group_kw.iter().sum()).collect();
-        let pv_kw: Vec<f64> = steps.iter().map(|x| x.pv_avail_kw).collect();
-        rt.set_variation(Variation::of_steps(
-            &load_kw,
-            &pv_kw,
-            ns,
-            settings.step_s,
-            s.ems.reserve_quantile,
-            (s.bess.charge_efficiency, s.bess.discharge_efficiency),
-        ));
         Ok(Self {
             hw,
-            rt,
+            sched,
+            next: 0,
+            last_shed: vec![0.0; groups.len()],
+            last_pv_setpoint_kw: None,
             plant,
             plant0,
             settings,
-            actual,
-            steps,
-            times,
+            day,
             emt,
         })
     }
 
     /// Intervals in the window.
     pub fn intervals(&self) -> usize {
-        self.actual.len()
+        self.day.intervals()
     }
 
     /// The next interval to run.
     pub fn next_interval(&self) -> usize {
-        self.rt.state().next_interval
+        self.next
     }
 
     /// The settings.
@@ -541,20 +639,33 @@ impl ClosedLoop {
     }
 
     /// The scheduler.
-    pub fn real_time(&self) -> &RealTime {
-        &self.rt
+    pub fn scheduler(&self) -> &S {
+        &self.sched
     }
 
     /// Interval start times (local ISO 8601).
     pub fn times(&self) -> &[String] {
-        &self.times
+        &self.day.times
     }
 
     /// Continues from the state saved after an interval (the scheduler's and the
     /// hardware's).
-    pub fn restore(&mut self, state: RealTimeState, hardware: HardwareState) {
-        self.rt.restore(state);
+    pub fn restore(
+        &mut self,
+        state: RealTimeState,
+        hardware: HardwareState,
+    ) -> Result<(), VerifyError> {
+        self.next = state.next_interval;
+        self.last_shed = state.holds.iter().map(|h| h.level).collect();
+        self.last_pv_setpoint_kw = state.pv_setpoint_kw;
+        self.sched
+            .restore(state)
+            .map_err(|e| VerifyError::Scheduler {
+                interval: self.next,
+                source: Box::new(e),
+            })?;
         self.hw.state = hardware;
+        Ok(())
     }
 
     /// The hardware (its settings and present state).
@@ -580,7 +691,7 @@ impl ClosedLoop {
     /// Runs the next interval: dispatch, EMT window, plant steps, checks.
     pub fn run_interval(&mut self) -> Result<IntervalRecord, VerifyError> {
         let wall = Instant::now();
-        let t = self.rt.state().next_interval;
+        let t = self.next;
         let n = self.intervals();
         if t >= n {
             return Err(VerifyError::Input(format!(
@@ -588,23 +699,19 @@ impl ClosedLoop {
             )));
         }
         let ns = self.settings.steps_per_interval;
-        let time = self.times[t].clone();
+        let time = self.day.times[t].clone();
         // The operating point in force before the dispatch step.
-        let prev_shed: Vec<f64> = self.hw.effective_shed(
-            &self
-                .rt
-                .state()
-                .holds
-                .iter()
-                .map(|h| h.level)
-                .collect::<Vec<f64>>(),
-        );
-        let prev_setpoint = self.rt.state().pv_setpoint_kw;
-        self.rt.set_measured_taps(&self.hw.state.taps);
-        let d = self
-            .rt
-            .dispatch(&self.actual[t])
-            .map_err(|e| VerifyError::RealTime(Box::new(e)))?;
+        let prev_shed: Vec<f64> = self.hw.effective_shed(&self.last_shed);
+        let prev_setpoint = self.last_pv_setpoint_kw;
+        let sched_err = |e| VerifyError::Scheduler {
+            interval: t,
+            source: Box::new(e),
+        };
+        let mut req = self.day.requests[t].clone();
+        req.regulator_taps = Some(self.hw.state.taps.clone());
+        let d = self.sched.dispatch(&req).map_err(sched_err)?;
+        self.last_shed.clone_from(&d.shed_fraction);
+        self.last_pv_setpoint_kw = Some(d.pv_setpoint_kw);
         let mut violations = Vec::new();
         let mut events: Vec<Event> = Vec::new();
         let mut energy: Vec<(usize, f64)> = Vec::new();
@@ -615,7 +722,7 @@ impl ClosedLoop {
             message,
         };
         {
-            let first = self.steps[t * ns].with(self.settings.step_s, &d);
+            let first = self.day.steps[t * ns].with(self.settings.step_s, &d);
             self.hw
                 .begin_interval(&mut self.plant, &self.plant0, t, &first, &mut events)
                 .map_err(|m| plant_err(&time, m))?;
@@ -641,7 +748,7 @@ impl ClosedLoop {
         let mut steps = Vec::with_capacity(ns);
         let (mut soc_lo, mut soc_hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for j in 0..ns {
-            let inp = &self.steps[t * ns + j];
+            let inp = &self.day.steps[t * ns + j];
             let si = inp.with(self.settings.step_s, &d);
             let out = self
                 .hw
@@ -724,7 +831,8 @@ impl ClosedLoop {
             soc_min_pct: soc_lo,
             soc_max_pct: soc_hi,
         };
-        self.rt.observe(&measured);
+        self.sched.observe(&measured).map_err(sched_err)?;
+        self.next += 1;
         Ok(IntervalRecord {
             interval: t,
             time,
@@ -733,7 +841,7 @@ impl ClosedLoop {
             emt,
             measured,
             violations,
-            state: self.rt.state().clone(),
+            state: self.sched.state().cloned(),
             hardware: self.hw.state.clone(),
             events,
             charges,
@@ -755,8 +863,8 @@ impl ClosedLoop {
         // its dispatch (the first interval starts from its own first step, undispatched).
         let j_prev = (t * ns).saturating_sub(1);
         let sp = prev_setpoint_kw.unwrap_or(f64::INFINITY);
-        let pv_prev = self.steps[j_prev].pv_avail_kw.min(sp).max(0.0);
-        let m_prev = self.steps[j_prev].multipliers.clone();
+        let pv_prev = self.day.steps[j_prev].pv_avail_kw.min(sp).max(0.0);
+        let m_prev = self.day.steps[j_prev].multipliers.clone();
         self.plant.clone_from(&self.plant0);
         self.plant
             .pf
@@ -772,7 +880,7 @@ impl ClosedLoop {
             time: time.to_string(),
             message: e.to_string(),
         })?;
-        let inp = &self.steps[t * ns];
+        let inp = &self.day.steps[t * ns];
         let loads_after = self
             .plant
             .members

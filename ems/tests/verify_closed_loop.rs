@@ -78,7 +78,7 @@ fn feasible_plan_runs_without_violations_and_the_plant_soc_follows_the_plan() {
             );
         }
         // ... and against the day-ahead plan (forecast = actual here): within 0.5 %.
-        let da = cl.real_time().day_ahead();
+        let da = cl.operator().real_time().day_ahead();
         for (t, r) in recs.iter().enumerate() {
             let plant = 100.0 * r.measured.soc_kwh / s.bess.energy_kwh;
             let err = (plant - da.plan.soc_pct[t + 1]).abs();
@@ -120,7 +120,7 @@ fn unachievable_vuf_limit_is_flagged_with_time_and_kind() {
     assert!(vuf[0].value > 0.5 && vuf[0].limit == 0.5 && vuf[0].unit == "%");
     assert!(vuf[0].cause.contains("PUF"), "{}", vuf[0].cause);
     // The next plan is tightened from the measurement.
-    let scale = first.state.unbalance_scale;
+    let scale = first.state.as_ref().unwrap().unbalance_scale;
     assert!(scale < 0.99 * 0.5 / 0.9, "unbalance scale {scale}");
     let second = cl.run_interval().unwrap();
     let lim = second.dispatch.puf_limit.unwrap();
@@ -151,7 +151,9 @@ fn restored_day_equals_the_uninterrupted_day() {
     let saved = IntervalRecord::from_line(&line).unwrap();
     assert_eq!(saved, *part.last().unwrap());
     let mut second = closed_loop(&s, LimitModel::Sequence, cloudy);
-    second.restore(saved.state.clone(), saved.hardware.clone());
+    second
+        .restore(saved.state.clone().unwrap(), saved.hardware.clone())
+        .unwrap();
     part.extend(run_all(&mut second).into_iter().map(strip_wall));
     assert_eq!(part.len(), all.len());
     for (a, b) in part.iter().zip(&all) {
@@ -159,7 +161,7 @@ fn restored_day_equals_the_uninterrupted_day() {
     }
     // Discrete blocks (the Sw5 groups) keep their level for at least 15 min (3
     // intervals) after each change; at least one changes on this cloudy hour.
-    let groups = &whole.real_time().day_ahead().problem.groups;
+    let groups = &whole.operator().real_time().day_ahead().problem.groups;
     let mut changes = 0;
     for (g, grp) in groups.iter().enumerate() {
         if !matches!(grp.shed, ems::groups::ShedMode::Blocks { .. }) {

@@ -579,9 +579,9 @@ fn binding_rt(
 ) -> Vec<(&'static str, String)> {
     let d = &r.dispatch;
     let b = &sc.bess;
-    let (rating_scale, margins) = prev.map_or((1.0, [0.0, 0.0]), |p| {
-        (p.state.rating_scale, p.state.soc_margin_pct)
-    });
+    let (rating_scale, margins) = prev
+        .and_then(|p| p.state.as_ref())
+        .map_or((1.0, [0.0, 0.0]), |s| (s.rating_scale, s.soc_margin_pct));
     let mut out = Vec::new();
     let lim = b.rating_kva / 3.0 * rating_scale;
     for k in 0..3 {
