@@ -8,7 +8,8 @@
 //! - **Order.** Requests are applied one at a time, in time order: one fair (FIFO) lock
 //!   in front of the scheduler, the solve on a blocking thread; a request for a later
 //!   interval than the next waits (up to [`ORDER_WAIT`]) for the ones before it, then is
-//!   refused (409).
+//!   refused (409); one for an interval already answered gets its stored answer or a
+//!   409.
 //! - **Durable state.** Every accepted request and its answer (with the scheduler's state
 //!   after it) is appended to `serve.jsonl` in `--state-dir` and synced (`fsync`) before
 //!   the reply. At start the journal is read back (a last line cut short by a kill is
@@ -72,6 +73,9 @@ pub struct ServeArgs {
     /// Wait this long between journaling an answer and sending it (restart tests).
     #[arg(long, hide = true)]
     pause_before_reply_ms: Option<u64>,
+    /// How long a request for a later interval waits for the ones before it, ms.
+    #[arg(long, hide = true)]
+    order_wait_ms: Option<u64>,
 }
 
 /// Checked `serve` arguments.
@@ -82,6 +86,7 @@ pub struct ServeConfig {
     state: OutDir,
     token: Option<Vec<u8>>,
     pause: Option<Duration>,
+    order_wait: Duration,
 }
 
 /// Reads a bearer token file: one line of printable ASCII, at least 16 characters.
@@ -121,6 +126,7 @@ impl ServeArgs {
             state,
             token,
             pause: self.pause_before_reply_ms.map(Duration::from_millis),
+            order_wait: self.order_wait_ms.map_or(ORDER_WAIT, Duration::from_millis),
         })
     }
 }
@@ -610,6 +616,7 @@ struct App {
     metrics: Metrics,
     scenario: Scenario,
     limits: tokio::sync::OnceCell<Result<String, String>>,
+    order_wait: Duration,
 }
 
 /// Equal byte strings, in time that depends only on the longer one's length.
@@ -736,7 +743,7 @@ async fn dispatch_inner(
     let req: DispatchRequest = decode(&body)?;
     // A request for a later interval waits for the ones before it.
     let mut rx = app.order.subscribe();
-    let deadline = tokio::time::Instant::now() + ORDER_WAIT;
+    let deadline = tokio::time::Instant::now() + app.order_wait;
     let epoch = rx.borrow().epoch;
     loop {
         let ahead = {
@@ -1018,6 +1025,7 @@ pub fn run(c: ServeConfig) -> Result<()> {
             metrics: Metrics::default(),
             scenario: c.day.scenario.clone(),
             limits: tokio::sync::OnceCell::new(),
+            order_wait: c.order_wait,
         });
         let router = Router::new()
             .route(

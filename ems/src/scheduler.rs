@@ -185,9 +185,10 @@ fn implausible(field: impl Into<String>, message: impl Into<String>) -> Schedule
 /// Checks a finite number within `lo..=hi`.
 fn within(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<(), SchedulerError> {
     if !x.is_finite() || x < lo || x > hi {
+        // (+ 0.0: no `-0` in the message)
         return Err(implausible(
             field,
-            format!("{x} {unit} is outside {lo}..{hi} {unit}"),
+            format!("{x} {unit} is outside {}..{} {unit}", lo + 0.0, hi + 0.0),
         ));
     }
     Ok(())
@@ -297,8 +298,11 @@ impl Operator {
             for k in 0..3 {
                 let hi = max_load * n.p_kw[k];
                 let f = format!("groups[{i}].p_kw[{k}]");
-                within(&f, g.p_kw[k], 0.0, hi, "kW")
-                    .map_err(|e| implausible(f.clone(), format!("{e}: {why}")))?;
+                if let Err(SchedulerError::Implausible { message, .. }) =
+                    within(&f, g.p_kw[k], 0.0, hi, "kW")
+                {
+                    return Err(implausible(f, format!("{message}: {why}")));
+                }
                 let qhi = max_load * n.q_kvar[k].abs().max(n.p_kw[k]);
                 within(
                     &format!("groups[{i}].q_kvar[{k}]"),
