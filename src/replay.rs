@@ -339,14 +339,17 @@ pub fn replay(c: ReplayConfig) -> Result<()> {
         }
     }
     let lat = &cl.scheduler().inner.latency_s;
+    let at = if worst.0 > 0.0 {
+        format!("{} at {}", worst.1, worst.2)
+    } else {
+        "every field of every dispatch equal but wall_s".to_string()
+    };
     crate::outln!(
-        "replayed {n} intervals over HTTP: largest difference from {} {:e} ({} at {}); request latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        "replayed {n} intervals over HTTP: largest difference from {} {:e} ({at}); request latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
         c.compare
             .as_ref()
             .map_or("the in-process scheduler".to_string(), |p| display_path(p)),
         worst.0,
-        worst.1,
-        worst.2,
         1e3 * quantile(lat, 0.5),
         1e3 * quantile(lat, 0.99),
         1e3 * lat.iter().copied().fold(0.0, f64::max)
@@ -434,6 +437,7 @@ struct RateResult {
     max_ms: f64,
     solve_p50_ms: f64,
     solve_p99_ms: f64,
+    solves_mean: f64,
     send_s: f64,
     largest_difference: f64,
     first_error: Option<String>,
@@ -510,6 +514,7 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
         let send_s = t0.elapsed().as_secs_f64();
         let mut lat = Vec::new();
         let mut solve = Vec::new();
+        let mut solves = 0usize;
         let (mut errors, mut lost, mut worst) = (0, 0, 0.0f64);
         let mut first_error = None;
         for (i, h) in handles.into_iter().enumerate() {
@@ -518,6 +523,7 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
                     Ok(d) => {
                         lat.push(s);
                         solve.push(d.wall_s);
+                        solves += d.solves;
                         worst = worst.max(dispatch_difference(&d, &records[i].dispatch).0);
                     }
                     Err(e) => {
@@ -547,6 +553,7 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
             max_ms: 1e3 * lat.iter().copied().fold(0.0, f64::max),
             solve_p50_ms: 1e3 * quantile(&solve, 0.5),
             solve_p99_ms: 1e3 * quantile(&solve, 0.99),
+            solves_mean: solves as f64 / solve.len().max(1) as f64,
             send_s,
             largest_difference: worst,
             first_error,
@@ -556,11 +563,11 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
         crate::outln!("{}", serde_json::to_string(&results)?);
     } else {
         crate::outln!(
-            "rate/s  requests  answered  errors  lost  p50 ms  p99 ms  max ms  solve p50 ms  solve p99 ms  largest difference"
+            "rate/s  requests  answered  errors  lost  p50 ms  p99 ms  max ms  solve p50 ms  solve p99 ms  solves  largest difference"
         );
         for r in &results {
             crate::outln!(
-                "{:>6}  {:>8}  {:>8}  {:>6}  {:>4}  {:>6.1}  {:>6.1}  {:>6.1}  {:>12.1}  {:>12.1}  {:e}",
+                "{:>6}  {:>8}  {:>8}  {:>6}  {:>4}  {:>6.1}  {:>6.1}  {:>6.1}  {:>12.1}  {:>12.1}  {:>6.2}  {:e}",
                 r.rate_per_s,
                 r.requests,
                 r.answered,
@@ -571,6 +578,7 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
                 r.max_ms,
                 r.solve_p50_ms,
                 r.solve_p99_ms,
+                r.solves_mean,
                 r.largest_difference
             );
             if let Some(e) = &r.first_error {
