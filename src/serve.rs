@@ -888,10 +888,11 @@ pub fn openapi_doc() -> serde_json::Value {
                 "bess_p_last_kw": f3("BESS P per phase at the interval's end (default: the mean)"),
                 "vuf_max_pct": {"type": "number"}, "s_max_kva": {"type": "number"},
                 "soc_min_pct": {"type": "number"}, "soc_max_pct": {"type": "number"}}},
-            "DispatchRequest": {"type": "object", "required": ["time", "groups", "pv_avail_kw"], "properties": {
+            "DispatchRequest": {"type": "object", "required": ["time", "pv_avail_kw"], "description": "the demand either per group (groups) or per phase (load_per_phase)", "properties": {
                 "time": {"type": "string", "description": "interval start, local ISO 8601"},
                 "previous": {"$ref": "#/components/schemas/Measured"},
                 "groups": {"type": "array", "items": {"$ref": "#/components/schemas/GroupLoad"}},
+                "load_per_phase": {"type": "object", "description": "the feeder's demand, shared by the groups' nominal shares", "properties": {"p_kw": f3("kW per phase"), "q_kvar": f3("kvar per phase")}},
                 "pv_avail_kw": {"type": "number"},
                 "regulator_taps": {"type": "array", "items": {"type": "number"}, "description": "pu"}}},
             "Dispatch": {"type": "object", "properties": {

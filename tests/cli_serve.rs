@@ -25,12 +25,18 @@ struct Server {
 
 impl Server {
     fn start(state: &Path, extra: &[&str]) -> Self {
-        let mut child = gfems()
-            .arg("serve")
+        let mut c = gfems();
+        c.arg("serve")
             .args(DAY)
             .args(["--listen", "127.0.0.1:0", "--state-dir"])
             .arg(state)
-            .args(extra)
+            .args(extra);
+        Self::spawn(c)
+    }
+
+    /// Starts `c` (a `gfems serve` on port 0) and reads the address it prints.
+    fn spawn(mut c: Command) -> Self {
+        let mut child = c
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -528,5 +534,65 @@ fn off_loopback_without_a_token_is_refused() {
     assert!(
         !dir.path().join("s").exists(),
         "nothing created before the check"
+    );
+}
+
+/// A user's own feeder (IEEE 13, islanded): `/v1/limits` is `gfems table`'s limits.json,
+/// and a dispatch takes the feeder's demand per phase instead of per group.
+#[test]
+fn limits_and_a_per_phase_dispatch_on_ieee13() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = gfems();
+    c.args(["serve", "--scenario", "scenarios/ieee13-island.toml"])
+        .args([
+            "--window",
+            "12:00-12:30",
+            "--listen",
+            "127.0.0.1:0",
+            "--state-dir",
+        ])
+        .arg(dir.path().join("state"));
+    let s = Server::spawn(c);
+    let o = gfems()
+        .args([
+            "table",
+            "--scenario",
+            "scenarios/ieee13-island.toml",
+            "--out",
+        ])
+        .arg(dir.path().join("table"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (code, text, _) = call("GET", &format!("{}/v1/limits", s.url), &[], None);
+    assert_eq!(code, 200, "{text}");
+    let table = std::fs::read_to_string(dir.path().join("table/limits.json")).unwrap();
+    assert_eq!(json(&text), json(&table));
+
+    let (_, st, _) = call("GET", &format!("{}/v1/state", s.url), &[], None);
+    let time = json(&st)["next_time"].as_str().unwrap().to_string();
+    let load = serde_json::json!({"p_kw": [300.0, 250.0, 350.0], "q_kvar": [100.0, 80.0, 120.0]});
+    let url = format!("{}/v1/dispatch", s.url);
+    let both = serde_json::json!({"time": time, "pv_avail_kw": 0.0, "load_per_phase": load,
+        "groups": [{"name": "x", "p_kw": [0.0, 0.0, 0.0], "q_kvar": [0.0, 0.0, 0.0]}]});
+    let (code, text, _) = call("POST", &url, &[], Some(both.to_string().as_bytes()));
+    assert_eq!(code, 422, "{text}");
+    assert_eq!(json(&text)["error"]["field"], "load_per_phase");
+    let req = serde_json::json!({"time": time, "pv_avail_kw": 0.0, "load_per_phase": load});
+    let (code, text, _) = call("POST", &url, &[], Some(req.to_string().as_bytes()));
+    assert_eq!(code, 200, "{text}");
+    let d = json(&text);
+    let groups = d["groups"].as_array().unwrap().len();
+    assert!(groups > 1, "{}", d["groups"]);
+    assert_eq!(d["shed_fraction"].as_array().unwrap().len(), groups);
+    // With the PV at 0 the battery carries the served demand and the feeder's losses
+    // (per phase the plant moves power between phases; the three together are bound):
+    // the plan's BESS power lies within 0..10 % above the demand not shed.
+    let sum = |v: &serde_json::Value| (0..3).map(|k| v[k].as_f64().unwrap()).sum::<f64>();
+    let served = sum(&load["p_kw"]) - sum(&d["shed_kw"]);
+    let p = sum(&d["plan_p_kw"]);
+    assert!(
+        p >= served && p <= 1.1 * served,
+        "{p} kW for {served} kW served"
     );
 }

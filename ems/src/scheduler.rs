@@ -60,6 +60,18 @@ pub struct GroupLoad {
     pub q_kvar: [f64; 3],
 }
 
+/// The whole feeder's demand per phase in the present interval (interval mean); the
+/// scheduler shares it among the groups in proportion to their nominal kW (kvar) on
+/// that phase.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhaseLoad {
+    /// Active demand per phase, kW.
+    pub p_kw: [f64; 3],
+    /// Reactive demand per phase, kvar.
+    pub q_kvar: [f64; 3],
+}
+
 /// The measurement of the interval dispatched before (interval means unless named).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -133,8 +145,13 @@ pub struct DispatchRequest {
     /// interval on, unless the scheduler was told already: [`Scheduler::observe`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub previous: Option<MeasuredIn>,
-    /// Demand per load group, every group of the plan in its order.
+    /// Demand per load group, every group of the plan in its order (or none, and
+    /// `load_per_phase`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub groups: Vec<GroupLoad>,
+    /// The feeder's demand per phase, instead of `groups`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_per_phase: Option<PhaseLoad>,
     /// PV available (interval mean, three phases), kW.
     pub pv_avail_kw: f64,
     /// Regulator tap positions as measured (the order of the plant's regulators);
@@ -192,6 +209,32 @@ fn within(field: &str, x: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Sched
         ));
     }
     Ok(())
+}
+
+/// Checks phase k of a demand against its nominal (kW, kvar): the bound of the per-unit
+/// load profiles (at most 3 times nominal), with their message.
+fn check_load(
+    at: &str,
+    k: usize,
+    load: &PhaseLoad,
+    nominal_kw: f64,
+    nominal_kvar: f64,
+) -> Result<(), SchedulerError> {
+    let (max_load, why) = ProfileKind::LoadPerUnit.plausible_max().expect("bounded");
+    let f = format!("{at}.p_kw[{k}]");
+    if let Err(SchedulerError::Implausible { message, .. }) =
+        within(&f, load.p_kw[k], 0.0, max_load * nominal_kw, "kW")
+    {
+        return Err(implausible(f, format!("{message}: {why}")));
+    }
+    let qhi = max_load * nominal_kvar.abs().max(nominal_kw);
+    within(
+        &format!("{at}.q_kvar[{k}]"),
+        load.q_kvar[k],
+        -qhi,
+        qhi,
+        "kvar",
+    )
 }
 
 impl Operator {
@@ -265,27 +308,66 @@ impl Operator {
         self.rt.times().get(next).map(String::as_str)
     }
 
+    /// The groups' demand of a request: as given, or its per-phase demand shared by the
+    /// groups' nominal shares.
+    fn group_loads<'a>(
+        &self,
+        req: &'a DispatchRequest,
+    ) -> Result<std::borrow::Cow<'a, [GroupLoad]>, SchedulerError> {
+        let Some(ph) = &req.load_per_phase else {
+            return Ok(std::borrow::Cow::Borrowed(&req.groups));
+        };
+        if !req.groups.is_empty() {
+            return Err(implausible(
+                "load_per_phase",
+                "give either `groups` or `load_per_phase`, not both",
+            ));
+        }
+        let mut p_tot = [0.0; 3];
+        let mut q_tot = [0.0; 3];
+        for n in &self.nominal {
+            for k in 0..3 {
+                p_tot[k] += n.p_kw[k];
+                q_tot[k] += n.q_kvar[k];
+            }
+        }
+        for k in 0..3 {
+            check_load("load_per_phase", k, ph, p_tot[k], q_tot[k])?;
+        }
+        let share = |x: f64, part: f64, tot: f64| if tot != 0.0 { x * part / tot } else { 0.0 };
+        Ok(std::borrow::Cow::Owned(
+            self.nominal
+                .iter()
+                .map(|n| GroupLoad {
+                    name: n.group.name.clone(),
+                    p_kw: [0, 1, 2].map(|k| share(ph.p_kw[k], n.p_kw[k], p_tot[k])),
+                    q_kvar: [0, 1, 2].map(|k| share(ph.q_kvar[k], n.q_kvar[k], q_tot[k])),
+                })
+                .collect(),
+        ))
+    }
+
     fn check(&self, req: &DispatchRequest) -> Result<Actual, SchedulerError> {
         let da = self.rt.day_ahead();
-        if req.groups.len() != self.nominal.len() {
+        let groups = self.group_loads(req)?;
+        if groups.len() != self.nominal.len() {
             return Err(implausible(
                 "groups",
                 format!(
                     "{} groups where the plan has {} ({})",
-                    req.groups.len(),
+                    groups.len(),
                     self.nominal.len(),
                     da.group_names.join(", ")
                 ),
             ));
         }
-        let (max_load, why) = ProfileKind::LoadPerUnit.plausible_max().expect("bounded");
         let mut actual = Actual {
             p_kw: Vec::with_capacity(self.nominal.len()),
             q_kvar: Vec::with_capacity(self.nominal.len()),
             multipliers: Vec::with_capacity(self.nominal.len()),
             pv_avail_kw: req.pv_avail_kw,
         };
-        for (i, (g, n)) in req.groups.iter().zip(&self.nominal).enumerate() {
+        for (i, (g, n)) in groups.iter().zip(&self.nominal).enumerate() {
             if g.name != n.group.name {
                 return Err(implausible(
                     format!("groups[{i}].name"),
@@ -295,22 +377,13 @@ impl Operator {
                     ),
                 ));
             }
+            let at = format!("groups[{i}]");
+            let load = PhaseLoad {
+                p_kw: g.p_kw,
+                q_kvar: g.q_kvar,
+            };
             for k in 0..3 {
-                let hi = max_load * n.p_kw[k];
-                let f = format!("groups[{i}].p_kw[{k}]");
-                if let Err(SchedulerError::Implausible { message, .. }) =
-                    within(&f, g.p_kw[k], 0.0, hi, "kW")
-                {
-                    return Err(implausible(f, format!("{message}: {why}")));
-                }
-                let qhi = max_load * n.q_kvar[k].abs().max(n.p_kw[k]);
-                within(
-                    &format!("groups[{i}].q_kvar[{k}]"),
-                    g.q_kvar[k],
-                    -qhi,
-                    qhi,
-                    "kvar",
-                )?;
+                check_load(&at, k, &load, n.p_kw[k], n.q_kvar[k])?;
             }
             let tot: f64 = n.p_kw.iter().sum();
             actual.multipliers.push(if tot > 0.0 {

@@ -436,6 +436,7 @@ impl ActualDay {
                         q_kvar: g.q_kvar[t],
                     })
                     .collect(),
+                load_per_phase: None,
                 pv_avail_kw: pv_avail_i[t],
                 regulator_taps: None,
             })
