@@ -93,6 +93,18 @@ pub struct ServeConfig {
 pub fn read_token(path: &Path) -> Result<Vec<u8>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--token-file {}: cannot read it", display_path(path)))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(m) = std::fs::metadata(path) {
+            if m.permissions().mode() & 0o077 != 0 {
+                eprintln!(
+                    "gfems: warning: --token-file {} can be read by other users (chmod 600 it)",
+                    display_path(path)
+                );
+            }
+        }
+    }
     let token = text.trim();
     if token.len() < 16 || !token.bytes().all(|b| b.is_ascii_graphic()) {
         bail!(
