@@ -438,9 +438,32 @@ struct RateResult {
     solve_p50_ms: f64,
     solve_p99_ms: f64,
     solves_mean: f64,
+    journal_mean_ms: f64,
+    journal_over_100ms: f64,
     send_s: f64,
     largest_difference: f64,
     first_error: Option<String>,
+}
+
+/// The service's journal appends from `/metrics`: seconds in all, count, count within
+/// 0.1 s.
+fn journal_metrics(agent: &ureq::Agent, url: &str) -> [f64; 3] {
+    let text = agent
+        .get(&format!("{url}/metrics"))
+        .call()
+        .ok()
+        .and_then(|r| r.into_string().ok())
+        .unwrap_or_default();
+    let get = |name: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(name)?.trim().parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    [
+        get("gfems_journal_append_seconds_sum"),
+        get("gfems_journal_append_seconds_count"),
+        get("gfems_journal_append_seconds_bucket{le=\"0.1\"}"),
+    ]
 }
 
 /// Runs `gfems bench serve`.
@@ -491,6 +514,7 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
             "gfems bench serve: {rate}/s, {count} requests (day-ahead re-planned in {:.2} s)",
             t_da.elapsed().as_secs_f64()
         );
+        let journal0 = journal_metrics(&agent, &c.url);
         let t0 = Instant::now();
         let mut handles = Vec::with_capacity(count);
         for (i, body) in bodies.iter().take(count).enumerate() {
@@ -542,6 +566,8 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
                 Err(_) => lost += 1,
             }
         }
+        let journal1 = journal_metrics(&agent, &c.url);
+        let appends = (journal1[1] - journal0[1]).max(1.0);
         results.push(RateResult {
             rate_per_s: rate,
             requests: count,
@@ -554,6 +580,8 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
             solve_p50_ms: 1e3 * quantile(&solve, 0.5),
             solve_p99_ms: 1e3 * quantile(&solve, 0.99),
             solves_mean: solves as f64 / solve.len().max(1) as f64,
+            journal_mean_ms: 1e3 * (journal1[0] - journal0[0]) / appends,
+            journal_over_100ms: (journal1[1] - journal1[2]) - (journal0[1] - journal0[2]),
             send_s,
             largest_difference: worst,
             first_error,
@@ -563,11 +591,11 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
         crate::outln!("{}", serde_json::to_string(&results)?);
     } else {
         crate::outln!(
-            "rate/s  requests  answered  errors  lost  p50 ms  p99 ms  max ms  solve p50 ms  solve p99 ms  solves  largest difference"
+            "rate/s  requests  answered  errors  lost  p50 ms  p99 ms  max ms  solve p50 ms  solve p99 ms  solves  journal ms  journal >100 ms  largest difference"
         );
         for r in &results {
             crate::outln!(
-                "{:>6}  {:>8}  {:>8}  {:>6}  {:>4}  {:>6.1}  {:>6.1}  {:>6.1}  {:>12.1}  {:>12.1}  {:>6.2}  {:e}",
+                "{:>6}  {:>8}  {:>8}  {:>6}  {:>4}  {:>6.1}  {:>6.1}  {:>6.1}  {:>12.1}  {:>12.1}  {:>6.2}  {:>10.2}  {:>15}  {:e}",
                 r.rate_per_s,
                 r.requests,
                 r.answered,
@@ -579,6 +607,8 @@ pub fn bench(c: BenchServeConfig) -> Result<()> {
                 r.solve_p50_ms,
                 r.solve_p99_ms,
                 r.solves_mean,
+                r.journal_mean_ms,
+                r.journal_over_100ms,
                 r.largest_difference
             );
             if let Some(e) = &r.first_error {

@@ -464,11 +464,13 @@ impl Service {
             answer: answer.clone(),
             state: Box::new(self.op.snapshot()),
         };
+        let t_journal = Instant::now();
         if let Err(e) = self.append(&entry) {
             // Not journaled: not accepted; the scheduler goes back to before it.
             self.op.resume(before);
             return Err(e);
         }
+        metrics.journaled(t_journal.elapsed().as_secs_f64());
         metrics.dispatched(&d, &self.scenario);
         self.answers.push(Answered {
             key,
@@ -561,6 +563,7 @@ struct MetricsInner {
     requests: BTreeMap<(String, u16), u64>,
     latency: BTreeMap<String, Histogram>,
     solve: Histogram,
+    journal: Histogram,
     violations: BTreeMap<&'static str, u64>,
 }
 
@@ -573,6 +576,11 @@ impl Metrics {
         let mut m = self.0.lock().unwrap_or_else(|e| e.into_inner());
         *m.requests.entry((route.to_string(), status)).or_default() += 1;
         m.latency.entry(route.to_string()).or_default().add(seconds);
+    }
+
+    fn journaled(&self, seconds: f64) {
+        let mut m = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        m.journal.add(seconds);
     }
 
     fn dispatched(&self, d: &Dispatch, s: &Scenario) {
@@ -609,6 +617,9 @@ impl Metrics {
         }
         out.push_str("# HELP gfems_dispatch_solve_seconds Wall time of the real-time scheduler's dispatch (all its solves).\n# TYPE gfems_dispatch_solve_seconds histogram\n");
         m.solve.render("gfems_dispatch_solve_seconds", "", &mut out);
+        out.push_str("# HELP gfems_journal_append_seconds Appending an answer to the journal and syncing it (fsync).\n# TYPE gfems_journal_append_seconds histogram\n");
+        m.journal
+            .render("gfems_journal_append_seconds", "", &mut out);
         out.push_str("# HELP gfems_predicted_violations_total Dispatches whose plant-model prediction breaks a limit (or whose plan needed slack), by limit.\n# TYPE gfems_predicted_violations_total counter\n");
         for kind in ["vuf", "voltage_min", "voltage_max", "plan_slack"] {
             let n = m.violations.get(kind).copied().unwrap_or(0);
@@ -862,6 +873,20 @@ async fn not_found() -> Response {
     .into_response()
 }
 
+async fn method_not_allowed(req: Request) -> Response {
+    let allowed = if ["/v1/day-ahead", "/v1/dispatch"].contains(&req.uri().path()) {
+        "POST"
+    } else {
+        "GET"
+    };
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "",
+        format!("{} takes {allowed} only", req.uri().path()),
+    )
+    .into_response()
+}
+
 /// The API described (OpenAPI 3.1).
 pub fn openapi_doc() -> serde_json::Value {
     let err = serde_json::json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
@@ -1055,6 +1080,7 @@ pub fn run(c: ServeConfig) -> Result<()> {
             .route("/healthz", get(|| async { "ok\n" }))
             .route("/metrics", get(metrics))
             .fallback(not_found)
+            .method_not_allowed_fallback(method_not_allowed)
             .layer(axum::middleware::from_fn_with_state(app.clone(), guard))
             .with_state(app);
         let listener = tokio::net::TcpListener::bind(c.listen)
@@ -1090,5 +1116,65 @@ async fn shutdown() {
     tokio::select! {
         _ = ctrl_c => {},
         _ = term => {},
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_compare_by_every_byte_and_the_length() {
+        let t = b"test-token-0123456789abcdef";
+        assert!(same_token(t, t));
+        assert!(!same_token(b"test-token-0123456789abcdeX", t));
+        assert!(!same_token(b"Xest-token-0123456789abcdef", t));
+        assert!(!same_token(b"test-token-0123456789abcde", t));
+        assert!(!same_token(b"test-token-0123456789abcdef\0", t));
+        assert!(!same_token(b"", t));
+    }
+
+    #[test]
+    fn a_decoding_error_names_the_field() {
+        let e = decode::<DayAheadRequest>(br#"{"load": {"step_s": "x"}, "pv": {}}"#).unwrap_err();
+        assert_eq!(
+            (e.status, e.field.as_str()),
+            (StatusCode::BAD_REQUEST, "load.step_s")
+        );
+        let e =
+            decode::<DayAheadRequest>(br#"{"load": {}, "pv": {}, "limit": "vuf"}"#).unwrap_err();
+        assert_eq!(e.field, "limit");
+        assert!(e.message.contains("unknown variant `vuf`"), "{}", e.message);
+    }
+
+    #[test]
+    fn a_profile_is_csv_or_samples_not_both() {
+        let p = ProfileIn {
+            csv: None,
+            start: Some("2019-07-24T07:00:00".into()),
+            step_s: Some(300.0),
+            values_pu: Some(vec![0.5, 0.6]),
+        };
+        assert_eq!(
+            profile_text(&p, "load").unwrap(),
+            "time,value_pu\n2019-07-24T07:00:00,0.5\n2019-07-24T07:05:00,0.6\n"
+        );
+        let both = ProfileIn {
+            csv: Some("time,value\n".into()),
+            ..p.clone()
+        };
+        let e = profile_text(&both, "load").unwrap_err();
+        assert_eq!(
+            (e.status, e.field.as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, "load")
+        );
+        let bad_step = ProfileIn {
+            step_s: Some(0.5),
+            ..p
+        };
+        assert_eq!(
+            profile_text(&bad_step, "pv").unwrap_err().field,
+            "pv.step_s"
+        );
     }
 }

@@ -424,6 +424,12 @@ fn bad_requests_get_their_code_and_field() {
     assert!(json(&text)["paths"]["/v1/dispatch"]["post"].is_object());
     let (code, text, _) = call("GET", &format!("{url}/nowhere"), &[], None);
     assert_eq!(code, 404, "{text}");
+    let (code, text, _) = call("GET", &format!("{url}/v1/dispatch"), &[], None);
+    assert_eq!(code, 405, "{text}");
+    assert_eq!(
+        json(&text)["error"]["message"],
+        "/v1/dispatch takes POST only"
+    );
 }
 
 /// A small deterministic generator (xorshift).
