@@ -359,15 +359,24 @@ impl Journal {
         })
     }
 
+    /// Appends one line; a line that could not be written whole (a full disk) is cut
+    /// off again, so the journal stays a sequence of whole lines.
     pub(crate) fn append_line(&mut self, line: &str) -> Result<()> {
         let mut text = String::with_capacity(line.len() + 1);
         text.push_str(line);
         text.push('\n');
-        self.file
+        let before = self.file.metadata().map(|m| m.len());
+        let r = self
+            .file
             .write_all(text.as_bytes())
             .and_then(|_| self.file.flush())
-            .and_then(|_| self.file.sync_data())
-            .with_context(|| format!("appending to {}", display_path(&self.path)))
+            .and_then(|_| self.file.sync_data());
+        if r.is_err() {
+            if let Ok(len) = before {
+                let _ = self.file.set_len(len);
+            }
+        }
+        r.with_context(|| format!("appending to {}", display_path(&self.path)))
     }
 }
 
