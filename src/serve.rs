@@ -492,6 +492,7 @@ impl Service {
                 let start = a
                     .request
                     .previous
+                    .as_ref()
                     .map_or(b.soc_initial_pct, |m| 100.0 * m.soc_kwh / b.energy_kwh);
                 serde_json::json!({
                     "time": a.request.time,
@@ -924,7 +925,8 @@ pub fn openapi_doc() -> serde_json::Value {
                 "bess_p_kw": f3("mean BESS P per phase, discharging positive"), "bess_q_kvar": f3("mean BESS Q per phase"),
                 "bess_p_last_kw": f3("BESS P per phase at the interval's end (default: the mean)"),
                 "vuf_max_pct": {"type": "number"}, "s_max_kva": {"type": "number"},
-                "soc_min_pct": {"type": "number"}, "soc_max_pct": {"type": "number"}}},
+                "soc_min_pct": {"type": "number"}, "soc_max_pct": {"type": "number"},
+                "node_voltages": {"type": "array", "description": "measured node voltages (checked and journaled; not planned on)", "items": {"type": "object", "required": ["node", "vm_pu"], "properties": {"node": {"type": "string", "description": "bus.phase"}, "vm_pu": {"type": "number", "description": "pu of the line-to-neutral base"}}}}}},
             "DispatchRequest": {"type": "object", "required": ["time", "pv_avail_kw"], "description": "the demand either per group (groups) or per phase (load_per_phase)", "properties": {
                 "time": {"type": "string", "description": "interval start, local ISO 8601"},
                 "previous": {"$ref": "#/components/schemas/Measured"},

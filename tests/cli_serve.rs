@@ -399,6 +399,16 @@ fn bad_requests_get_their_code_and_field() {
             "previous",
         ),
         (
+            "a node voltage in volts",
+            with(
+                req1.clone(),
+                &["previous", "node_voltages"],
+                serde_json::json!([{"node": "65.1", "vm_pu": 2401.0}]),
+            ),
+            422,
+            "previous.node_voltages[0].vm_pu",
+        ),
+        (
             "07:00 again, other data",
             with(req0.clone(), &["pv_avail_kw"], 1.0.into()),
             409,
@@ -417,6 +427,17 @@ fn bad_requests_get_their_code_and_field() {
             "{what}: {text}"
         );
     }
+    // Measured node voltages in pu are taken (and change nothing of the dispatch).
+    let (code, text, _) = post(
+        "/v1/dispatch",
+        &ok,
+        &with(
+            req1.clone(),
+            &["previous", "node_voltages"],
+            serde_json::json!([{"node": "65.1", "vm_pu": 0.951}, {"node": "150r.2", "vm_pu": 1.03}]),
+        ),
+    );
+    assert_eq!(code, 200, "{text}");
     let (code, _, _) = call("GET", &format!("{url}/healthz"), &[], None);
     assert_eq!(code, 200);
     let (code, text, _) = call("GET", &format!("{url}/v1/openapi.json"), &[], None);

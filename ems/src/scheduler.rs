@@ -73,7 +73,7 @@ pub struct PhaseLoad {
 }
 
 /// The measurement of the interval dispatched before (interval means unless named).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MeasuredIn {
     /// Stored energy at the interval's end, kWh.
@@ -97,6 +97,21 @@ pub struct MeasuredIn {
     /// Highest SOC over the interval, %; default: the SOC at its end.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub soc_max_pct: Option<f64>,
+    /// Node voltages the controller measured (interval means), each checked and kept in
+    /// the journal with the request; the scheduler does not plan on them (its voltage
+    /// rows are re-linearised on its own plant model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node_voltages: Option<Vec<NodeVoltage>>,
+}
+
+/// One measured node voltage.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeVoltage {
+    /// The node, `bus.phase` as in the plan's voltage rows (`65.1`).
+    pub node: String,
+    /// Magnitude, pu of the node's line-to-neutral base.
+    pub vm_pu: f64,
 }
 
 impl MeasuredIn {
@@ -111,6 +126,7 @@ impl MeasuredIn {
             s_max_kva: Some(m.s_max_kva),
             soc_min_pct: Some(m.soc_min_pct),
             soc_max_pct: Some(m.soc_max_pct),
+            node_voltages: None,
         }
     }
 
@@ -454,6 +470,24 @@ impl Operator {
         ] {
             if let Some(v) = v {
                 within(&format!("{at}{name}"), v, 0.0, 100.0, "%")?;
+            }
+        }
+        for (i, v) in m.node_voltages.iter().flatten().enumerate() {
+            if v.node.trim().is_empty() {
+                return Err(implausible(
+                    format!("{at}node_voltages[{i}].node"),
+                    "names no node",
+                ));
+            }
+            // Per unit of the line-to-neutral base: beyond 0..2 pu it is in volts or kV.
+            if !v.vm_pu.is_finite() || !(0.0..=2.0).contains(&v.vm_pu) {
+                return Err(implausible(
+                    format!("{at}node_voltages[{i}].vm_pu"),
+                    format!(
+                        "{} pu is outside 0..2 pu: node voltages are per unit of the line-to-neutral base (this looks like V or kV)",
+                        v.vm_pu
+                    ),
+                ));
             }
         }
         if let (Some(lo), Some(hi)) = (m.soc_min_pct, m.soc_max_pct) {
