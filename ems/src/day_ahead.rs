@@ -795,8 +795,9 @@ pub fn default_profiles(s: &Scenario) -> (PathBuf, PathBuf) {
 pub const VSET_COST_PER_PU2: f64 = 10.0;
 
 /// An interval's sequence model is taken again when the plant's BESS P or Q on a phase
-/// has moved more than this from where it was taken, pu of the per-phase rating (at
-/// 1e-3, the model's own linearisation error there is some 1e-4 VUF points).
+/// has moved more than this from where it was taken, pu of the per-phase rating. On the
+/// default day with `sequence` the plan's plant VUF differs from taking every model anew
+/// by 2.8e-8 points at most, and its served energy not at all.
 const SEQUENCE_REUSE: f64 = 1e-3;
 
 /// The plan's per-phase P and Q agree with the plant's within this, pu of the per-phase
