@@ -801,8 +801,8 @@ pub const VSET_COST_PER_PU2: f64 = 10.0;
 const SEQUENCE_REUSE: f64 = 1e-3;
 
 /// The plan's per-phase P and Q agree with the plant's within this, pu of the per-phase
-/// rating.
-const COUPLING_TOL: f64 = 0.005;
+/// rating (the day-ahead passes, and the real-time coupling of the present interval).
+pub const COUPLING_TOL: f64 = 0.005;
 
 /// clarabel's tolerance on the relaxed passes before the plan and the plant agree: they
 /// only set the next linearisation point, whose own error is 1e-3 pu and more.
@@ -1059,7 +1059,7 @@ pub fn confirm(
         true,
         // The plan's P and Q each agree with the plant's to the coupling tolerance of
         // the phase rating, so |S| to sqrt(2) times it.
-        std::f64::consts::SQRT_2 * crate::real_time::COUPLING_TOL * s3,
+        std::f64::consts::SQRT_2 * COUPLING_TOL * s3,
         true,
     );
     let soc = |t: usize| plan.soc_pct.get(t + 1).copied().unwrap_or(f64::NAN);

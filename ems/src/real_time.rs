@@ -73,9 +73,7 @@ use plant::network::Network;
 use plant::unbalance;
 use std::time::Instant;
 
-/// The plan's BESS powers and the plant model's agree within this fraction of the
-/// per-phase rating before the coupling of the present interval stops.
-pub const COUPLING_TOL: f64 = 0.005;
+pub use crate::day_ahead::COUPLING_TOL;
 
 /// After an interval within the rating, the rating margin relaxes by this fraction
 /// towards none (a margin learnt from a one-off PV dip fades within about an hour at

@@ -591,11 +591,7 @@ pub(super) fn build(
                     ineq.push(&row, k1 - vr.lo_pu - vr.margin_pu);
                 }
                 for upper in [true, false] {
-                    if !(if upper {
-                        vr.side.upper()
-                    } else {
-                        vr.side.lower()
-                    }) {
+                    if !vr.side.holds(upper) {
                         continue;
                     }
                     let sign = if upper { 1.0 } else { -1.0 };

@@ -319,6 +319,15 @@ impl RowSide {
         self != RowSide::Lower
     }
 
+    /// Whether the row holds the upper (`true`) or the lower limit.
+    pub fn holds(self, upper: bool) -> bool {
+        if upper {
+            self.upper()
+        } else {
+            self.lower()
+        }
+    }
+
     /// The side that holds both this one's limits and `other`'s.
     pub fn union(self, other: RowSide) -> RowSide {
         if self == other {

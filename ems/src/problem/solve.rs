@@ -58,14 +58,10 @@ pub(super) fn run(
     }
 }
 
-pub(super) fn run_clarabel(
-    built: &Built,
-    opts: &SolveOptions,
-    refine: bool,
-    stage: &str,
-    stats: &mut Stats,
-) -> Result<Outcome, ProblemError> {
-    let settings = DefaultSettings::<f64> {
+/// clarabel's settings for `opts` (limits, tolerances, log), with or without iterative
+/// refinement.
+fn settings_for(opts: &SolveOptions, refine: bool) -> DefaultSettings<f64> {
+    DefaultSettings::<f64> {
         verbose: opts.verbose,
         max_iter: opts.max_iter,
         time_limit: opts.time_limit_s,
@@ -74,14 +70,12 @@ pub(super) fn run_clarabel(
         tol_gap_rel: opts.tol,
         iterative_refinement_enable: refine,
         ..DefaultSettings::default()
-    };
-    let stage = if refine && !opts.iterative_refinement {
-        format!("{stage}+refinement")
-    } else {
-        stage.to_string()
-    };
-    let t0 = Instant::now();
-    let mut solver = DefaultSolver::new(
+    }
+}
+
+/// A clarabel solver of a built problem.
+fn solver_for(built: &Built, settings: DefaultSettings<f64>) -> Result<DefaultSolver<f64>, String> {
+    DefaultSolver::new(
         &built.p,
         &built.q,
         &built.a,
@@ -89,7 +83,24 @@ pub(super) fn run_clarabel(
         &built.cones,
         settings,
     )
-    .map_err(|e| ProblemError::Setup {
+    .map_err(|e| e.to_string())
+}
+
+pub(super) fn run_clarabel(
+    built: &Built,
+    opts: &SolveOptions,
+    refine: bool,
+    stage: &str,
+    stats: &mut Stats,
+) -> Result<Outcome, ProblemError> {
+    let settings = settings_for(opts, refine);
+    let stage = if refine && !opts.iterative_refinement {
+        format!("{stage}+refinement")
+    } else {
+        stage.to_string()
+    };
+    let t0 = Instant::now();
+    let mut solver = solver_for(built, settings).map_err(|e| ProblemError::Setup {
         stage: stage.clone(),
         message: e.to_string(),
     })?;
@@ -664,31 +675,16 @@ impl Resolver {
                 .map_err(|e| setup(e.to_string()))?;
             self.updated += 1;
         } else {
+            // Refinement on: the voltage rows make the KKT systems of these small
+            // horizons ill-conditioned (without it a third of them end short of
+            // `Solved` and go to the full solve, which is dearer than refining).
             let settings = DefaultSettings::<f64> {
-                verbose: self.opts.verbose,
-                max_iter: self.opts.max_iter,
-                time_limit: self.opts.time_limit_s,
-                tol_feas: self.opts.tol,
-                tol_gap_abs: self.opts.tol,
-                tol_gap_rel: self.opts.tol,
-                // Refinement on: the voltage rows make the KKT systems of these small
-                // horizons ill-conditioned (without it a third of them end short of
-                // `Solved` and go to the full solve, which is dearer than refining).
-                iterative_refinement_enable: true,
                 presolve_enable: false,
                 input_sparse_dropzeros: false,
                 equilibrate_enable: false,
-                ..DefaultSettings::default()
+                ..settings_for(&self.opts, true)
             };
-            let solver = DefaultSolver::new(
-                &built.p,
-                &built.q,
-                &built.a,
-                &built.b,
-                &built.cones,
-                settings,
-            )
-            .map_err(|e| setup(e.to_string()))?;
+            let solver = solver_for(&built, settings).map_err(setup)?;
             self.kept = Some((solver, shape));
             self.rebuilt += 1;
         }
@@ -717,14 +713,12 @@ impl Resolver {
         if self.opts.round_blocks {
             let shed = shed_values(pr, &stage);
             let upto = self.opts.round_first.unwrap_or(usize::MAX);
-            let is_block =
-                |grp: &GroupSeries| !grp.critical && matches!(grp.shed, ShedMode::Blocks { .. });
-            let off_level = pr.groups.iter().enumerate().any(|(g, grp)| {
-                is_block(grp)
-                    && shed[g]
-                        .iter()
-                        .take(upto)
-                        .any(|&x| (nearest_level(&grp.shed.levels(), x) - x).abs() >= 1e-7)
+            let off_level = pr.block_groups().into_iter().any(|g| {
+                let levels = pr.groups[g].shed.levels();
+                shed[g]
+                    .iter()
+                    .take(upto)
+                    .any(|&x| (nearest_level(&levels, x) - x).abs() >= 1e-7)
             });
             if off_level {
                 self.full += 1;
