@@ -1078,11 +1078,12 @@ pub fn sequence_model_at(
             } else {
                 (p0 + sign * h, q0)
             };
-            pf.set_load_power(probes[k], p, q);
+            // A probe of 1 % of the phase rating about the factored point: `Y` stays.
+            pf.perturb_load_power(probes[k], p, q);
             pf.set_voltages(&start_v);
             solve(pf, "sequence-model probe")?;
             res.push(obs(&bess::measure(pf, handles)?));
-            pf.set_load_power(probes[k], p0, q0);
+            pf.perturb_load_power(probes[k], p0, q0);
         }
         for i in 0..6 {
             dx[i][j] = res[0].0[i] - res[1].0[i];

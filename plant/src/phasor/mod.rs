@@ -904,6 +904,18 @@ impl PowerFlow {
         self.y_dirty = true;
     }
 
+    /// Sets the power of load `index` like [`PowerFlow::set_load_power`], but keeps the
+    /// factored `Y`: the departure from the admittance stamped in it enters through the
+    /// load's injected current (as a load multiplier's does), so the fixed point is the
+    /// same and only the contraction per iteration differs. For small changes about a
+    /// factored operating point (sensitivity probes), this saves a refactorisation per
+    /// solve; setting the stamped power back leaves `Y` exact again.
+    pub fn perturb_load_power(&mut self, index: usize, p_w: f64, q_var: f64) {
+        let dirty = self.y_dirty;
+        self.set_load_power(index, p_w, q_var);
+        self.y_dirty = dirty;
+    }
+
     /// Present load multiplier.
     pub fn load_mult(&self) -> f64 {
         self.load_mult
