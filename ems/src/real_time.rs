@@ -42,6 +42,11 @@
 //!    falling inside an interval, relaxes by [`MARGIN_RELAX`] after each interval within
 //!    the rating.
 //!
+//! *Forecast error* ([`ForecastTrack`]): the later intervals of a horizon plan on the
+//! forecasts scaled by the error measured so far where it is on the unsafe side (less PV,
+//! more demand), fading with lead time, and the soft SOC target at the horizon's end adds
+//! the energy the rest of the window lacks at the same ratios.
+//!
 //! *Reserve* ([`crate::problem::Reserve`]): every interval of a horizon keeps per-phase
 //! headroom, within the inverter's short-time rating, for the load rising by `r_L` and the
 //! PV falling by `r_G` inside it, and the SOC limits move inwards by the profiles' SOC
@@ -134,6 +139,12 @@ pub struct RealTimeSettings {
     pub vuf_limit_pct: f64,
     /// Solves at most per interval with node voltages in the dispatch.
     pub voltage_passes: usize,
+    /// Weight kept by the forecast track per interval, `exp(-interval / memory)`; 0:
+    /// the forecasts are taken as they are ([`ForecastTrack`]).
+    pub forecast_decay: f64,
+    /// Per interval of lead time, the part of the measured error a later interval keeps,
+    /// `exp(-interval / ems.forecast_persistence_s)`.
+    pub forecast_fade: f64,
 }
 
 impl RealTimeSettings {
@@ -150,6 +161,92 @@ impl RealTimeSettings {
             coupling_passes: e.coupling_passes,
             vuf_limit_pct: e.vuf_limit_pct,
             voltage_passes: e.voltage_passes,
+            forecast_decay: if e.forecast_memory_s > 0.0 {
+                (-e.interval_s / e.forecast_memory_s).exp()
+            } else {
+                0.0
+            },
+            forecast_fade: (-e.interval_s / e.forecast_persistence_s).exp(),
+        }
+    }
+}
+
+/// The forecasts' error as the dispatches measured it.
+///
+/// Each dispatch knows the actual PV available and demand of its interval and what the
+/// day-ahead forecast said of it. The track keeps exponentially weighted sums of both
+/// (weight `d = exp(-interval / ems.forecast_memory_s)` on the past), and the horizon
+/// plans on the forecasts scaled by the measured ratios where they are worse than the
+/// forecast:
+///
+/// ```text
+///     rho_pv   = min(1, sum d^k PV_actual / sum d^k PV_forecast)
+///     rho_load = max(1, sum d^k L_actual  / sum d^k L_forecast)
+/// ```
+///
+/// at lead time `tau` after the present interval the departure from 1 fades as
+/// `exp(-tau / ems.forecast_persistence_s)` (cloud regimes last hours, not days),
+/// so a forecast that has been optimistic leads to earlier, smaller shedding while the
+/// battery still holds energy, and one that has been pessimistic changes nothing (the
+/// plan keeps the forecast as its worst case). The soft SOC target at the horizon's end
+/// carries the energy the rest of the window lacks at the same ratios
+/// ([`RealTime`]'s module doc).
+///
+/// ```
+/// use ems::real_time::ForecastTrack;
+/// let mut f = ForecastTrack::default();
+/// for _ in 0..12 {
+///     f.record(0.92, 700.0, 1000.0, 2000.0, 2000.0);
+/// }
+/// assert!((f.pv_factor(100.0) - 0.7).abs() < 1e-12);
+/// assert_eq!(f.load_factor(100.0), 1.0);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct ForecastTrack {
+    /// Weighted sum of the actual PV available, kW.
+    pub pv_actual_kw: f64,
+    /// Weighted sum of the forecast PV available, kW.
+    pub pv_forecast_kw: f64,
+    /// Weighted sum of the actual demand, kW.
+    pub load_actual_kw: f64,
+    /// Weighted sum of the forecast demand, kW.
+    pub load_forecast_kw: f64,
+}
+
+impl ForecastTrack {
+    /// Adds an interval's actual and forecast PV available and demand (kW), the past
+    /// weighted by `decay`.
+    pub fn record(
+        &mut self,
+        decay: f64,
+        pv_actual: f64,
+        pv_forecast: f64,
+        l_actual: f64,
+        l_forecast: f64,
+    ) {
+        self.pv_actual_kw = decay * self.pv_actual_kw + pv_actual;
+        self.pv_forecast_kw = decay * self.pv_forecast_kw + pv_forecast;
+        self.load_actual_kw = decay * self.load_actual_kw + l_actual;
+        self.load_forecast_kw = decay * self.load_forecast_kw + l_forecast;
+    }
+
+    /// The factor on the PV forecast, `min(1, actual / forecast)`; 1 while the weighted
+    /// forecast is below `min_kw` (too little PV seen to judge).
+    pub fn pv_factor(&self, min_kw: f64) -> f64 {
+        if self.pv_forecast_kw >= min_kw.max(f64::MIN_POSITIVE) {
+            (self.pv_actual_kw / self.pv_forecast_kw).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    }
+
+    /// The factor on the demand forecast, `max(1, actual / forecast)` (at most 2); 1
+    /// while the weighted forecast is below `min_kw`.
+    pub fn load_factor(&self, min_kw: f64) -> f64 {
+        if self.load_forecast_kw >= min_kw.max(f64::MIN_POSITIVE) {
+            (self.load_actual_kw / self.load_forecast_kw).clamp(1.0, 2.0)
+        } else {
+            1.0
         }
     }
 }
@@ -190,6 +287,9 @@ pub struct RealTimeState {
     /// [`RealTime::observe`] compares the measurement with); `None` once observed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pending: Option<Pending>,
+    /// The forecasts' measured error up to the last dispatch.
+    #[serde(default)]
+    pub forecast: ForecastTrack,
 }
 
 /// The present interval as it actually is.
@@ -383,6 +483,7 @@ impl RealTime {
             ],
             pv_setpoint_kw: None,
             pending: None,
+            forecast: ForecastTrack::default(),
         };
         let times = da
             .times
@@ -493,25 +594,58 @@ impl RealTime {
         )
     }
 
+    /// The factors on the PV and demand forecasts of a horizon's later intervals
+    /// ([`ForecastTrack`]): judged once the weighted forecast PV reaches 5 % of the PV
+    /// rating (demand: 1 % of the first interval's), 1 with `ems.forecast_memory_s = 0`.
+    pub fn forecast_factors(&self, track: &ForecastTrack) -> (f64, f64) {
+        if self.settings.forecast_decay <= 0.0 {
+            return (1.0, 1.0);
+        }
+        let da = &self.da.problem;
+        let pv_kw = self.model0.handles.pv.map_or(0.0, |i| {
+            self.model0.pf.network().inverters[i].rating_va / 1e3
+        });
+        let load_kw: f64 = da
+            .groups
+            .iter()
+            .map(|g| g.p_kw.first().map_or(0.0, |p| p.iter().sum::<f64>()))
+            .sum();
+        (
+            track.pv_factor(0.05 * pv_kw),
+            track.load_factor(0.01 * load_kw),
+        )
+    }
+
     fn time(&self, t: usize) -> String {
         self.times.get(t).cloned().unwrap_or_default()
     }
 
     /// The horizon problem of interval t (before the plant coupling of interval t).
-    fn horizon_problem(&self, t: usize, actual: &Actual) -> DispatchProblem {
+    fn horizon_problem(&self, t: usize, actual: &Actual, track: &ForecastTrack) -> DispatchProblem {
         let da = &self.da.problem;
         let n = da.intervals();
         let end = (t + self.settings.horizon_intervals).min(n);
         let st = &self.state;
+        // The forecasts of the later intervals at the error measured so far.
+        let (rho_pv, rho_load) = self.forecast_factors(track);
+        // The measured error fades with the lead time (`ems.forecast_persistence_s`).
+        let d = self.settings.forecast_fade;
+        let at_lead = |rho: f64, lead: usize| 1.0 + (rho - 1.0) * d.powi(lead as i32);
+        let scaled = |x: &[[f64; 3]], rho: f64| -> Vec<[f64; 3]> {
+            x.iter()
+                .enumerate()
+                .map(|(i, v)| v.map(|y| y * at_lead(rho, i + 1)))
+                .collect()
+        };
         let groups: Vec<GroupSeries> = da
             .groups
             .iter()
             .enumerate()
             .map(|(g, grp)| {
                 let mut p_kw = vec![actual.p_kw[g]];
-                p_kw.extend_from_slice(&grp.p_kw[t + 1..end]);
+                p_kw.extend(scaled(&grp.p_kw[t + 1..end], rho_load));
                 let mut q_kvar = vec![actual.q_kvar[g]];
-                q_kvar.extend_from_slice(&grp.q_kvar[t + 1..end]);
+                q_kvar.extend(scaled(&grp.q_kvar[t + 1..end], rho_load));
                 GroupSeries {
                     name: grp.name.clone(),
                     priority: grp.priority,
@@ -523,7 +657,12 @@ impl RealTime {
             })
             .collect();
         let mut pv = vec![actual.pv_avail_kw];
-        pv.extend_from_slice(&da.pv_avail_kw[t + 1..end]);
+        pv.extend(
+            da.pv_avail_kw[t + 1..end]
+                .iter()
+                .enumerate()
+                .map(|(i, p)| p * at_lead(rho_pv, i + 1)),
+        );
         let mut pr = DispatchProblem::new(da.dt_s, groups, pv, da.bess.clone());
         pr.start = Some(self.time(t));
         pr.rating = da.rating;
@@ -611,8 +750,29 @@ impl RealTime {
                 .settings
                 .soc_value_per_kwh
                 .unwrap_or_else(|| self.da.plan.soc_value_per_kwh[end].max(self.value_floor));
+            // The rest of the window at the measured ratios lacks the PV the day-ahead
+            // plan used (curtailed PV first makes up for the drop) and the demand above
+            // the forecast it served: the target carries that energy too, within the
+            // SOC bounds.
+            let plan = &self.da.plan;
+            let lack_kw: f64 = (end..n)
+                .map(|k| {
+                    let used = da.pv_avail_kw[k] - plan.curtail_kw[k];
+                    let (rho_pv, rho_load) = (at_lead(rho_pv, k - t), at_lead(rho_load, k - t));
+                    let pv_lack = ((1.0 - rho_pv) * da.pv_avail_kw[k]).min(used).max(0.0);
+                    let served: f64 = da
+                        .groups
+                        .iter()
+                        .zip(&plan.shed_fraction)
+                        .map(|(g, x)| (1.0 - x[k]) * g.p_kw[k].iter().sum::<f64>())
+                        .sum();
+                    pv_lack + (rho_load - 1.0) * served
+                })
+                .sum();
+            let lack_pct = 100.0 * lack_kw * da.dt_h() / (da.bess.eta_discharge * da.bess.e_kwh);
+            let target = (plan.soc_pct[end] + lack_pct).min(pr.bess.soc_max_pct);
             pr.soc_target = Some(SocTarget {
-                soc_pct: self.da.plan.soc_pct[end],
+                soc_pct: target.max(plan.soc_pct[end].min(pr.bess.soc_max_pct)),
                 per_kwh: price,
             });
         }
@@ -663,7 +823,21 @@ impl RealTime {
             time: time.clone(),
             message: e.to_string(),
         };
-        let mut pr = self.horizon_problem(t, actual);
+        // The forecast track with this interval's actual against its forecast (kept in
+        // the state once the dispatch stands).
+        let mut track = self.state.forecast;
+        let da = &self.da.problem;
+        track.record(
+            self.settings.forecast_decay,
+            actual.pv_avail_kw,
+            da.pv_avail_kw[t],
+            actual.p_kw.iter().flatten().sum(),
+            da.groups
+                .iter()
+                .map(|g| g.p_kw[t].iter().sum::<f64>())
+                .sum(),
+        );
+        let mut pr = self.horizon_problem(t, actual, &track);
         if let Some(v) = &self.vplan {
             pr.vset = Some(v.range);
         }
@@ -841,6 +1015,7 @@ impl RealTime {
             (pv_used + (3.0 * headroom).min(soc_room_kw)).min(pv_rating_kw.max(pv_used))
         };
         self.state.pv_setpoint_kw = Some(pv_setpoint_kw);
+        self.state.forecast = track;
         let predicted_p_kw = [0, 1, 2].map(|k| model_st.p_kw[k] + bias_p[k]);
         self.state.pending = Some(Pending {
             p_kw: model_st.p_kw,

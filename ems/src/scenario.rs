@@ -484,6 +484,14 @@ pub struct EmsSection {
     /// that the plans' margins and reserves cover ([`crate::variation`]), 0..=1; 0
     /// plans on interval means alone.
     pub reserve_quantile: f64,
+    /// Real time: memory of the forecasts' measured error, s (the time constant of the
+    /// exponentially weighted actual-over-forecast ratios of PV and demand that the
+    /// horizon plans on, [`crate::real_time::ForecastTrack`]); 0 plans on the forecasts
+    /// as they are.
+    pub forecast_memory_s: f64,
+    /// Real time: how long the measured forecast error persists into the horizon, s:
+    /// at lead time `tau` its departure from 1 is scaled by `exp(-tau / this)`.
+    pub forecast_persistence_s: f64,
     /// Alarm level below range A (ANSI C84.1 range B: 0.917 pu), pu.
     pub v_alarm_min_pu: f64,
     /// Alarm level above range A (range B: 1.058 pu), pu.
@@ -528,6 +536,8 @@ impl Default for EmsSection {
             voltage_screen_pu: 0.01,
             voltage_passes: 8,
             reserve_quantile: 0.95,
+            forecast_memory_s: 3600.0,
+            forecast_persistence_s: 14_400.0,
             v_alarm_min_pu: 0.917,
             v_alarm_max_pu: 1.058,
             f_min_hz: 59.5,
@@ -1008,6 +1018,21 @@ impl Scenario {
             return Err(self.err(
                 "ems.reserve_quantile",
                 format!("must be within 0..=1, got {}", e.reserve_quantile),
+            ));
+        }
+        if !(0.0..=86_400.0).contains(&e.forecast_memory_s) {
+            return Err(self.err(
+                "ems.forecast_memory_s",
+                format!("must be within 0..=86400 s, got {}", e.forecast_memory_s),
+            ));
+        }
+        if !(e.forecast_persistence_s > 0.0 && e.forecast_persistence_s <= 1e6) {
+            return Err(self.err(
+                "ems.forecast_persistence_s",
+                format!(
+                    "must be within 0..=1e6 s and above 0, got {}",
+                    e.forecast_persistence_s
+                ),
             ));
         }
         if !(0.0..=0.1).contains(&e.voltage_screen_pu) {

@@ -1,7 +1,8 @@
 //! The closed loop on a short window of the default scenario (IEEE 123, Y-Yg + GT): a
 //! feasible plan runs without violations and the SOC integrated from the plant follows the
 //! plan; an unachievable VUF limit is flagged with its time and kind and tightens the
-//! next plans; a day continued from a saved state equals the uninterrupted day.
+//! next plans; a day continued from a saved state equals the uninterrupted day; an
+//! optimistic PV forecast is met by earlier, smaller shedding instead of an empty battery.
 
 use ems::day_ahead;
 use ems::scenario::{LimitModel, Scenario};
@@ -184,4 +185,80 @@ fn restored_day_equals_the_uninterrupted_day() {
         }
     }
     assert!(changes > 0, "no block changed level");
+}
+
+/// The clear-sky PV profile with every value times `factor`.
+fn scaled_pv(factor: f64, out: &Path) {
+    let text = std::fs::read_to_string(repo().join(CLEAR_PV)).unwrap();
+    let mut lines = text.lines();
+    let mut scaled = vec![lines.next().unwrap().to_string()];
+    for l in lines {
+        let (time, value) = l.split_once(',').unwrap();
+        scaled.push(format!(
+            "{time},{:.6}",
+            value.parse::<f64>().unwrap() * factor
+        ));
+    }
+    std::fs::write(out, scaled.join("\n") + "\n").unwrap();
+}
+
+#[test]
+fn an_optimistic_pv_forecast_is_met_by_earlier_smaller_shedding() {
+    // An overcast morning: the actual PV a tenth of the clear-sky forecast, 07:00-09:00,
+    // the battery at 50 %. Planning on the forecast as it is, the horizon waits for PV
+    // that does not come: the plant's SOC falls through the 10 % minimum to the 5 %
+    // cutoff (measured: 5.0 %, one blackout). With the forecast track the horizon
+    // plans on the PV measured so far: shedding starts at once and never reaches the
+    // forecast-as-is peak, and the SOC stays at its minimum (measured: 10.0 %).
+    let dir = tempfile::tempdir().unwrap();
+    let pv = dir.path().join("pv_clear_tenth.csv");
+    scaled_pv(0.1, &pv);
+    let run = |memory_s: f64| {
+        let s = scenario(&format!(
+            "window_start = \"07:00\"\nwindow_end = \"09:00\"\nforecast_memory_s = {memory_s}\n"
+        ));
+        let mut cl = closed_loop(&s, LimitModel::Puf, pv.to_str().unwrap());
+        (s, run_all(&mut cl))
+    };
+    let soc_min = |recs: &[IntervalRecord]| {
+        recs.iter()
+            .flat_map(|r| &r.steps)
+            .map(|st| st.soc_pct)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let shed = |r: &IntervalRecord| r.dispatch.shed_kw.iter().sum::<f64>();
+    // The two days on two threads (each closed loop is sequential).
+    let ((s, as_is), (_, tracked)) = std::thread::scope(|sc| {
+        let a = sc.spawn(|| run(0.0));
+        let b = sc.spawn(|| run(3600.0));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    let planning_min = s.bess.soc_min_pct;
+    assert!(
+        soc_min(&as_is) < planning_min - 1.0,
+        "forecast as is: SOC min {}",
+        soc_min(&as_is)
+    );
+    // With the track: no violation of any kind, the SOC within 0.05 % of capacity of its
+    // minimum at worst (the plan's own coupling tolerance over an interval).
+    let v: Vec<_> = tracked.iter().flat_map(|r| &r.violations).collect();
+    assert!(v.is_empty(), "{v:#?}");
+    assert!(
+        soc_min(&tracked) >= planning_min - 0.05,
+        "{}",
+        soc_min(&tracked)
+    );
+    // Earlier: more shed in the first interval; smaller: a lower peak.
+    assert!(shed(&tracked[0]) > shed(&as_is[0]) + 100.0);
+    let peak = |recs: &[IntervalRecord]| recs.iter().map(shed).fold(0.0, f64::max);
+    assert!(
+        peak(&tracked) < peak(&as_is),
+        "{} vs {}",
+        peak(&tracked),
+        peak(&as_is)
+    );
+    // The factor the horizon planned on is the measured ratio (0.1 to 1e-6).
+    let st = tracked.last().unwrap().state.as_ref().unwrap();
+    let ratio = st.forecast.pv_actual_kw / st.forecast.pv_forecast_kw;
+    assert!((ratio - 0.1).abs() < 1e-6, "{ratio}");
 }
