@@ -84,16 +84,16 @@ pub fn linearise(
     x0: &[f64],
 ) -> Linearised {
     // Each group's currents at its full demand at the present voltages (the loads are
-    // set to it and back; `Y` is not refactored in between).
+    // set to it and back, `Y` kept as it is factored).
     let mut group_inj: Vec<Vec<(usize, Complex64)>> = Vec::with_capacity(plant.members.len());
     for (g, mem) in plant.members.iter().enumerate() {
         let mut inj: Vec<(usize, Complex64)> = Vec::new();
         let f = m.get(g).copied().unwrap_or(1.0);
         let now = f * (1.0 - x0.get(g).copied().unwrap_or(0.0));
         for &(i, p, q) in mem {
-            plant.pf.set_load_power(i, p * f, q * f);
+            plant.pf.perturb_load_power(i, p * f, q * f);
             inj.extend(plant.pf.load_node_currents(i));
-            plant.pf.set_load_power(i, p * now, q * now);
+            plant.pf.perturb_load_power(i, p * now, q * now);
         }
         group_inj.push(inj);
     }

@@ -425,6 +425,8 @@ pub struct PowerFlow {
     nodes: Vec<NodeInfo>,
     elements: Vec<CompiledElement>,
     branches: Vec<LoadBranch>,
+    /// Per load of the network's list, the indices of its branches.
+    load_branches: Vec<Vec<usize>>,
     inverters: Vec<CompiledInverter>,
     pv_controls: Vec<PvControl>,
     regs: Vec<CompiledReg>,
@@ -835,7 +837,14 @@ impl PowerFlow {
             y_dirty: false,
             injection_rated: Vec::new(),
             dead,
+            load_branches: Vec::new(),
         };
+        pf.load_branches = vec![Vec::new(); pf.net.loads.len()];
+        for (i, b) in pf.branches.iter().enumerate() {
+            if let Some(l) = pf.load_branches.get_mut(b.load) {
+                l.push(i);
+            }
+        }
         pf.injection_rated = pf
             .elements
             .iter()
@@ -898,8 +907,8 @@ impl PowerFlow {
         ld.p_w = p_w;
         ld.q_var = q_var;
         let s = Complex64::new(p_w, q_var) / ld.phases as f64;
-        for b in self.branches.iter_mut().filter(|b| b.load == index) {
-            b.s_va = s;
+        for &i in &self.load_branches[index] {
+            self.branches[i].s_va = s;
         }
         self.y_dirty = true;
     }
@@ -936,7 +945,10 @@ impl PowerFlow {
     /// (a wye phase draws `I` from its phase node and returns it at its neutral).
     pub fn load_node_currents(&self, index: usize) -> Vec<(usize, Complex64)> {
         let mut out: Vec<(usize, Complex64)> = Vec::new();
-        for b in self.branches.iter().filter(|b| b.load == index) {
+        let Some(mine) = self.load_branches.get(index) else {
+            return out;
+        };
+        for b in mine.iter().map(|&i| &self.branches[i]) {
             let vb = self.node_v(b.hi) - self.node_v(b.lo);
             let i = b.current(vb, self.load_mult);
             if let Some(k) = b.hi {
