@@ -585,6 +585,8 @@ pub fn plan_profiles(
     let mut checks;
     let mut err_kw;
     let mut v_fit;
+    // Each interval's plant solution of the last pass (the next pass starts from it).
+    let mut v_last: Vec<Vec<Complex64>> = Vec::with_capacity(n);
     loop {
         passes += 1;
         // Block groups are rounded only once the relaxed plan and the plant agree:
@@ -604,6 +606,60 @@ pub fn plan_profiles(
                 p
             }
         };
+        // The plant at every interval of the plan. Once the regulators' taps are fixed
+        // (node voltages in the plan, after the first pass) the intervals are independent,
+        // each started from its own last solution: they run on every core, with the same
+        // result on any number of them.
+        let ctx = PassContext {
+            s,
+            pr: &pr,
+            plan: &plan,
+            demand: &demand,
+            nominal: &nominal,
+            vplan: vplan.as_ref(),
+            taps: &taps,
+            first: passes == 1,
+            limit,
+        };
+        let independent = vplan.is_some() && passes > 1;
+        let outs: Vec<IntervalPass> = if independent {
+            let threads = std::thread::available_parallelism()
+                .map_or(1, |k| k.get())
+                .clamp(1, 8)
+                .min(n.max(1));
+            let chunk = n.div_ceil(threads);
+            let parts: Vec<Result<Vec<IntervalPass>, DayAheadError>> = std::thread::scope(|sc| {
+                let handles: Vec<_> = (0..n)
+                    .step_by(chunk.max(1))
+                    .map(|lo| {
+                        let hi = (lo + chunk).min(n);
+                        let mut own = plant.clone();
+                        let (ctx, v_last, models) = (&ctx, &v_last, &seq_models);
+                        sc.spawn(move || {
+                            (lo..hi)
+                                .map(|t| {
+                                    own.pf.set_voltages(&v_last[t]);
+                                    ctx.interval(&mut own, t, models[t].clone())
+                                })
+                                .collect()
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("a plant pass thread panicked"))
+                    .collect()
+            });
+            let mut all = Vec::with_capacity(n);
+            for p in parts {
+                all.extend(p?);
+            }
+            all
+        } else {
+            (0..n)
+                .map(|t| ctx.interval(&mut plant, t, seq_models[t].clone()))
+                .collect::<Result<_, _>>()?
+        };
         checks = Vec::with_capacity(n);
         let mut loss = Vec::with_capacity(n);
         let mut qf = Vec::with_capacity(n);
@@ -613,93 +669,30 @@ pub fn plan_profiles(
         err_kw = 0.0f64;
         v_fit = VoltageFit::new();
         let mut err_kvar = 0.0f64;
-        for t in 0..n {
-            let m = multipliers(&demand, &nominal, t);
-            let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[t]).collect();
-            let pv_used = pr.pv_avail_kw[t] - plan.curtail_kw[t];
-            let vset_t = plan.vset_pu.get(t).copied().unwrap_or(s.bess.v_setpoint_pu);
-            plant.set_v_setpoint(vset_t);
-            // The regulators act on the first pass; later passes keep each interval's
-            // taps from it, so that the voltage linearisation is of the network the plan
-            // sees (the plan knows the regulators' positions).
-            if vplan.is_some() && passes > 1 {
-                plant
-                    .pf
-                    .set_tap_positions(&taps[t])
-                    .map_err(|e| DayAheadError::Plant {
-                        interval: t,
-                        message: e.to_string(),
-                    })?;
+        v_last.clear();
+        for (t, o) in outs.into_iter().enumerate() {
+            if let Some(tp) = o.taps {
+                taps.push(tp);
             }
-            let st = plant.solve(t, &m, &shed, pv_used)?;
-            if passes == 1 {
-                taps.push(plant.pf.tap_positions());
+            if let Some(rows) = o.vrows {
+                vrows.push(rows);
             }
-            if let Some(v) = &vplan {
-                let old = pr.voltage.get(t).map_or(&[][..], |r| &r[..]);
-                vrows.push(v.relinearise(
-                    &mut plant,
-                    old,
-                    &m,
-                    &shed,
-                    plan.curtail_kw[t],
-                    vset_t,
-                    &mut v_fit,
+            v_fit.merge(&o.fit);
+            err_kw = err_kw.max(o.err_kw);
+            err_kvar = err_kvar.max(o.err_kvar);
+            if let Some(m) = &o.model {
+                cones.push(sequence_cone(
+                    m,
+                    plant.s_phase_kva,
+                    vuf_limit * factor * vuf_scale[t],
                 ));
             }
-            let mut l = [0.0; 3];
-            let mut q = [0.0; 3];
-            for k in 0..3 {
-                let served: f64 = pr
-                    .groups
-                    .iter()
-                    .zip(&shed)
-                    .map(|(g, x)| (1.0 - x) * g.p_kw[t][k])
-                    .sum();
-                let served_q: f64 = pr
-                    .groups
-                    .iter()
-                    .zip(&shed)
-                    .map(|(g, x)| (1.0 - x) * g.q_kvar[t][k])
-                    .sum();
-                l[k] = st.p_kw[k] - (served - pv_used / 3.0);
-                q[k] = st.q_kvar[k] - served_q;
-                err_kw = err_kw.max((st.p_kw[k] - plan.p_kw[t][k]).abs());
-                err_kvar = err_kvar.max((st.q_kvar[k] - plan.q_kvar[t][k]).abs());
-            }
-            if limit == LimitModel::Sequence {
-                // The interval's model stands while the plant's point stays within
-                // SEQUENCE_REUSE of where it was taken (the plant's VUF is checked at
-                // every pass all the same).
-                let near = seq_models[t].as_ref().is_some_and(|m: &SequenceModel| {
-                    let d = SEQUENCE_REUSE * plant.s_phase_kva;
-                    (0..3).all(|k| {
-                        (m.p_w[k] / 1e3 - st.p_kw[k]).abs() <= d
-                            && (m.q_var[k] / 1e3 - st.q_kvar[k]).abs() <= d
-                    })
-                });
-                if !near {
-                    seq_models[t] = Some(
-                        unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
-                            .map_err(|e| DayAheadError::Plant {
-                            interval: t,
-                            message: e.to_string(),
-                        })?,
-                    );
-                }
-                if let Some(m) = &seq_models[t] {
-                    cones.push(sequence_cone(
-                        m,
-                        plant.s_phase_kva,
-                        vuf_limit * factor * vuf_scale[t],
-                    ));
-                }
-            }
-            let b = st.p_basis_kw(s.ems.puf_basis);
-            offsets.push([0, 1, 2].map(|k| st.p_kw[k] - b[k]));
-            loss.push(l);
-            qf.push(q);
-            checks.push(st);
+            seq_models[t] = o.model;
+            offsets.push(o.offset);
+            loss.push(o.loss);
+            qf.push(o.qf);
+            checks.push(o.st);
+            v_last.push(o.v);
         }
         // Converged when the plan's P and Q both agree with the plant's (and its node
         // voltages, when they are in the plan).
@@ -764,6 +757,140 @@ pub fn plan_profiles(
         variation,
         vuf_plan_pct: vuf_scale.iter().map(|f| vuf_plan_pct * f).collect(),
     })
+}
+
+/// What one plant pass of the day-ahead loop reads (the plan of the pass and the data
+/// it was solved on).
+struct PassContext<'a> {
+    s: &'a Scenario,
+    pr: &'a DispatchProblem,
+    plan: &'a Plan,
+    demand: &'a [GroupDemand],
+    nominal: &'a [[f64; 3]],
+    vplan: Option<&'a VoltagePlan>,
+    /// Each interval's regulator taps from the first pass (empty during it).
+    taps: &'a [Vec<f64>],
+    /// The first pass: the regulators act, and their taps are recorded.
+    first: bool,
+    limit: LimitModel,
+}
+
+/// One interval of a plant pass.
+struct IntervalPass {
+    st: PlantInterval,
+    /// The regulators' taps (first pass).
+    taps: Option<Vec<f64>>,
+    /// The interval's voltage rows, re-linearised at the plant's point.
+    vrows: Option<Vec<VoltageRow>>,
+    fit: VoltageFit,
+    /// Per phase: the plant's BESS P less the plan's net demand (losses), kW; Q, kvar.
+    loss: [f64; 3],
+    qf: [f64; 3],
+    /// Largest plan-plant difference of the BESS P (kW) and Q (kvar) per phase.
+    err_kw: f64,
+    err_kvar: f64,
+    /// The interval's sequence model (kept or taken anew).
+    model: Option<SequenceModel>,
+    /// The PUF basis's offsets from the meter, kW.
+    offset: [f64; 3],
+    /// The plant's solution.
+    v: Vec<Complex64>,
+}
+
+impl PassContext<'_> {
+    /// Solves interval `t` of the plan on `plant` (from its present voltages), with the
+    /// interval's sequence model of the last pass `model`.
+    fn interval(
+        &self,
+        plant: &mut PlanningPlant,
+        t: usize,
+        model: Option<SequenceModel>,
+    ) -> Result<IntervalPass, DayAheadError> {
+        let (s, pr, plan) = (self.s, self.pr, self.plan);
+        let m = multipliers(self.demand, self.nominal, t);
+        let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[t]).collect();
+        let pv_used = pr.pv_avail_kw[t] - plan.curtail_kw[t];
+        let vset_t = plan.vset_pu.get(t).copied().unwrap_or(s.bess.v_setpoint_pu);
+        plant.set_v_setpoint(vset_t);
+        // The regulators act on the first pass; later passes keep each interval's taps
+        // from it, so that the voltage linearisation is of the network the plan sees
+        // (the plan knows the regulators' positions).
+        if self.vplan.is_some() && !self.first {
+            plant
+                .pf
+                .set_tap_positions(&self.taps[t])
+                .map_err(|e| DayAheadError::Plant {
+                    interval: t,
+                    message: e.to_string(),
+                })?;
+        }
+        let st = plant.solve(t, &m, &shed, pv_used)?;
+        let taps = self.first.then(|| plant.pf.tap_positions());
+        let mut fit = VoltageFit::new();
+        let vrows = self.vplan.map(|v| {
+            let old = pr.voltage.get(t).map_or(&[][..], |r| &r[..]);
+            v.relinearise(plant, old, &m, &shed, plan.curtail_kw[t], vset_t, &mut fit)
+        });
+        let mut out = IntervalPass {
+            st,
+            taps,
+            vrows,
+            fit,
+            loss: [0.0; 3],
+            qf: [0.0; 3],
+            err_kw: 0.0,
+            err_kvar: 0.0,
+            model: None,
+            offset: [0.0; 3],
+            v: Vec::new(),
+        };
+        let st = &out.st;
+        for k in 0..3 {
+            let served: f64 = pr
+                .groups
+                .iter()
+                .zip(&shed)
+                .map(|(g, x)| (1.0 - x) * g.p_kw[t][k])
+                .sum();
+            let served_q: f64 = pr
+                .groups
+                .iter()
+                .zip(&shed)
+                .map(|(g, x)| (1.0 - x) * g.q_kvar[t][k])
+                .sum();
+            out.loss[k] = st.p_kw[k] - (served - pv_used / 3.0);
+            out.qf[k] = st.q_kvar[k] - served_q;
+            out.err_kw = out.err_kw.max((st.p_kw[k] - plan.p_kw[t][k]).abs());
+            out.err_kvar = out.err_kvar.max((st.q_kvar[k] - plan.q_kvar[t][k]).abs());
+        }
+        if self.limit == LimitModel::Sequence {
+            // The interval's model stands while the plant's point stays within
+            // SEQUENCE_REUSE of where it was taken (the plant's VUF is checked at every
+            // pass all the same).
+            let d = SEQUENCE_REUSE * plant.s_phase_kva;
+            let near = model.as_ref().is_some_and(|m: &SequenceModel| {
+                (0..3).all(|k| {
+                    (m.p_w[k] / 1e3 - st.p_kw[k]).abs() <= d
+                        && (m.q_var[k] / 1e3 - st.q_kvar[k]).abs() <= d
+                })
+            });
+            out.model = if near {
+                model
+            } else {
+                Some(
+                    unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
+                        .map_err(|e| DayAheadError::Plant {
+                            interval: t,
+                            message: e.to_string(),
+                        })?,
+                )
+            };
+        }
+        let b = out.st.p_basis_kw(s.ems.puf_basis);
+        out.offset = [0, 1, 2].map(|k| out.st.p_kw[k] - b[k]);
+        out.v = plant.pf.voltages().to_vec();
+        Ok(out)
+    }
 }
 
 /// Default profile paths of a scenario (its `ems.load_profile`/`pv_profile`, else the
@@ -847,6 +974,15 @@ impl VoltageFit {
             v_max_pu: f64::NEG_INFINITY,
             ..Self::default()
         }
+    }
+
+    /// Takes in the fit of other intervals.
+    pub fn merge(&mut self, o: &VoltageFit) {
+        self.disagreement_pu = self.disagreement_pu.max(o.disagreement_pu);
+        self.excess_pu = self.excess_pu.max(o.excess_pu);
+        self.v_min_pu = self.v_min_pu.min(o.v_min_pu);
+        self.v_max_pu = self.v_max_pu.max(o.v_max_pu);
+        self.rows += o.rows;
     }
 
     /// True when the plant confirms the plan's voltages: within the limits (to 1e-4 pu)
