@@ -8,7 +8,7 @@ fn gfems() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gfems"))
 }
 
-mod common;
+use crate::common;
 
 fn feeder(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-mod common;
+use crate::common;
 use common::{gfems, refused, simulate, stderr};
 
 fn names(dir: &Path) -> Vec<String> {

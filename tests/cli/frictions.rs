@@ -1,10 +1,10 @@
 //! End-to-end tests of the command-line frictions and error messages of issue 15, one
-//! test (or assertion) each; the report's own tests are in `cli_report.rs`, output
-//! safety in `cli_output_safety.rs`. Each case here runs in well under a second.
+//! test (or assertion) each; the report's own tests are in `report.rs`, output
+//! safety in `output_safety.rs`. Each case here runs in well under a second.
 
 use std::path::Path;
 
-mod common;
+use crate::common;
 use common::{gfems, refused, simulate, stderr};
 
 fn readme() -> String {
@@ -59,7 +59,7 @@ fn readme_documents_every_scenario_key_and_the_profile_format() {
 }
 
 /// Paths in messages print without `a/../` (the run's own header line is checked in
-/// `cli_report.rs`).
+/// `report.rs`).
 #[test]
 fn paths_print_without_parent_components() {
     let d = tempfile::tempdir().unwrap();
@@ -218,7 +218,7 @@ fn toml_error_keeps_its_caret_snippet() {
 }
 
 /// Every command's stdout ends quietly on a closed pipe (`gfems ... | head`), not only
-/// `powerflow`'s (`cli_powerflow.rs`): here `simulate`, whose report lines go through
+/// `powerflow`'s (`powerflow.rs`): here `simulate`, whose report lines go through
 /// the same writer as `run`'s and `plan`'s.
 #[test]
 fn simulate_into_a_closed_pipe_does_not_panic() {

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::gfems;
 
 const DAY: [&str; 4] = ["--limit", "sequence", "--window", "07:00-07:30"];

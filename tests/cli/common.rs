@@ -1,6 +1,5 @@
-//! Helpers shared by the end-to-end tests of the binary (`cli_frictions`,
-//! `cli_output_safety`, `cli_powerflow`, `cli_run`, `cli_run_hardware`); each test crate
-//! uses some of them.
+//! Helpers shared by the end-to-end tests of the binary (`frictions`, `output_safety`,
+//! `powerflow`, `run`, `run_hardware`, `serve`); each module uses some of them.
 #![allow(dead_code)]
 
 use std::path::Path;

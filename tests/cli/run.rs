@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::gfems;
 
 fn run(args: &[&str], out: &Path) -> std::process::Output {

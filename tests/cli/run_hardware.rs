@@ -6,7 +6,7 @@
 use std::fmt::Write;
 use std::path::Path;
 
-mod common;
+use crate::common;
 use common::gfems;
 
 /// A shipped profile with every value times `k` (and at most `cap`).
