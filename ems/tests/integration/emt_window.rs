@@ -111,7 +111,7 @@ fn window_controls_follow_the_scenario_base_notch_and_delay() {
     assert_eq!(d.notch_q, plant::emt::bess::DEFAULT_NOTCH_Q);
     assert!(!d.computation_delay);
     // The paper's scenario gives exactly `BessControl::default()`, on which the
-    // controller tests (`plant/tests/emt_control.rs`) build their loops: they test the
+    // controller tests (`plant/tests/integration/emt_control.rs`) build their loops: they test the
     // controls `gfems simulate` and the closed loop run.
     assert_eq!(d, plant::emt::bess::BessControl::default());
 }
@@ -119,7 +119,7 @@ fn window_controls_follow_the_scenario_base_notch_and_delay() {
 /// A window with nothing changing stays at the phasor operating point it starts from, for
 /// both ratings. Measured: VUF 1.2e-5 pp, PCC voltages 1e-6 pu, |S| 1.5e-5 relative,
 /// frequency 1.4e-4 Hz. Bounds, a few times that: the EMT starts from the phasor solution
-/// within 3e-5 of the peak (`plant/tests/emt_bess.rs`, the trapezoid's warping of
+/// within 3e-5 of the peak (`plant/tests/integration/emt_bess.rs`, the trapezoid's warping of
 /// `w L` by `(w h)^2 / 12` = 3e-5 at 50 us) and the window's figures are extremes of
 /// sliding-cycle phasors over it, so 1e-5 pu on the voltages, 1e-4 pp on VUF (V2 and V0
 /// are 1-3 % of V1), 1e-4 relative on |S|; the frequency is the droop's, which moves with
