@@ -3,6 +3,10 @@
 //! Only the stepping thread's allocations count: the test harness's own threads (its
 //! main thread collecting results) allocate at times of their choosing, which made a
 //! process-wide count fail once in a few runs on a busy machine.
+//!
+//! A test binary of its own, not a module of `tests/integration`: a `#[global_allocator]`
+//! is the whole process's, so there every other test would run under the counting
+//! allocator, and this count would share the process with their threads.
 
 use num_complex::Complex64;
 use plant::emt::build::NetworkOptions;

@@ -62,7 +62,7 @@ fn powerflow_writes_voltages_in_opendss_schema() {
     let (_, want) = read_csv(&feeder("reference_opendss_snapshot_fixedtaps.csv"));
     assert_eq!(got.len(), want.len(), "one row per node, as OpenDSS");
     // Measured 4.0e-6 pu and 0.0002 deg: the solver's 3.8e-6 / 0.0002 deg against
-    // OpenDSS (`plant/tests/ieee123_reference.rs`, where the bounds are derived) plus both
+    // OpenDSS (`plant/tests/integration/ieee123_reference.rs`, where the bounds are derived) plus both
     // files' rounding to 6 decimals of pu and 4 of a degree (5e-7 pu, 5e-5 deg each).
     // Bounds 4x and 5x.
     for (k, (vm, va)) in &want {

@@ -100,7 +100,7 @@ fn simulate_load_step_writes_waveforms_metrics_and_plot() {
         // Before and after the step the EMT's sequence voltages are the phasor solutions'.
         // Measured: V2 within 5e-6 pu and V0 within 1.2e-5 pu (the trapezoid's 3e-5 of
         // V0 = 0.025 pu, plus the sliding meter's), V1 within 4e-4 pu 0.25 s after the
-        // step (the secondary voltage control's e^{-t / 2 s}, `plant/tests/emt_bess.rs`),
+        // step (the secondary voltage control's e^{-t / 2 s}, `plant/tests/integration/emt_bess.rs`),
         // VUF within 0.003 pp. Bounds: 2e-5, 5e-5, 6e-4 pu, 0.006 pp.
         for (state, ph) in [
             ("initial_v1_v2_v0_pu_vuf_pct", &v["phasor_before"]),

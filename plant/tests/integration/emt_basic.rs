@@ -3,7 +3,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-mod emt_common;
+use crate::emt_common;
 
 use emt_common::fundamental;
 use num_complex::Complex64;

@@ -13,7 +13,7 @@
 //!   point of the phasor solution of the final point, and every node within 4e-4 pu
 //!   (lumped) or 5.5e-4 pu (feeder); see [`Bounds`].
 
-mod emt_common;
+use crate::emt_common;
 
 use emt_common::fundamental_node_phasors;
 use num_complex::Complex64;

@@ -12,7 +12,7 @@
 //!   its set point.
 //! - The PV current limit: a set point beyond it gives `|i_dq| = i_max`.
 
-mod emt_common;
+use crate::emt_common;
 
 use emt_common::fundamental_node_phasors;
 use num_complex::Complex64;

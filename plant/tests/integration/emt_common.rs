@@ -1,4 +1,4 @@
-//! Helpers shared by the EMT integration tests.
+//! Helpers shared by the EMT tests (`emt_basic`, `emt_bess`, `emt_breakers`, `emt_phasor`).
 #![allow(dead_code)]
 
 use num_complex::Complex64;

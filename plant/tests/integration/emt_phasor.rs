@@ -5,7 +5,7 @@
 //! phasor solution, runs 10 cycles, and the fundamental of the last 3 cycles is compared
 //! node by node.
 
-mod emt_common;
+use crate::emt_common;
 
 use emt_common::fundamental_node_phasors;
 use num_complex::Complex64;
