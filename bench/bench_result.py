@@ -6,7 +6,7 @@ import json
 def write_result(path, script, packages, problem_path, fields):
     """Stores this run's result (`bench/results/<script>.json` by default): the date, the
     Python and package versions, the problem file and the figures, so the peer check is
-    kept between sessions (and read by `ems/tests/problem_peer_lp.rs`)."""
+    kept between sessions (and read by `ems/tests/integration/problem_peer_lp.rs`)."""
     import datetime
     import importlib.metadata
     import os

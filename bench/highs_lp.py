@@ -14,7 +14,7 @@ variable bounds as column bounds, PUF as ranged rows), solves it with HiGHS (PyP
 The result (versions, date, objectives) is stored in `bench/results/highs_lp.json`
 (`--result`); the stored one is for `bench/results/ieee123_lp_3600s.json`, the 12-hour
 LP at 1-hour intervals (`--interval-s 3600 --export bench/results`), which
-`ems/tests/problem_peer_lp.rs` solves with clarabel and compares.
+`ems/tests/integration/problem_peer_lp.rs` solves with clarabel and compares.
 
 The reference objective is read from the `<name>.objective.json` beside the problem
 (written by the example: the relaxed optimum, before block rounding, which is what an LP
