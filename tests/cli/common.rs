@@ -2,7 +2,7 @@
 //! `powerflow`, `run`, `run_hardware`, `serve`); each module uses some of them.
 #![allow(dead_code)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// The binary, run from the source tree.
@@ -10,6 +10,13 @@ pub fn gfems() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_gfems"));
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
     c
+}
+
+/// A shipped scenario file.
+pub fn scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name)
 }
 
 /// stderr as text.

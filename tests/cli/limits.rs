@@ -1,22 +1,11 @@
 //! End-to-end tests of `gfems curves`, `gfems table` and `gfems calibrate`.
 
-use std::path::Path;
-use std::process::Command;
+use crate::common::{gfems, scenario};
 
 // README's Fig. 5 worst cases on the feeder (`gfems table --all-configs`, puf_load).
 const FIG5_YYG: f64 = 0.196;
 const FIG5_YYG_GT: f64 = 0.336;
 const FIG5_DYG: f64 = 0.395;
-
-fn gfems() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gfems"))
-}
-
-fn scenario(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name)
-}
 
 #[test]
 fn table_all_configs_writes_limits_in_the_documented_schema() {

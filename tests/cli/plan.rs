@@ -1,11 +1,8 @@
 //! End-to-end tests of `gfems plan`.
 
 use std::path::Path;
-use std::process::Command;
 
-fn gfems() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gfems"))
-}
+use crate::common::gfems;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

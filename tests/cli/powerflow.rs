@@ -2,13 +2,8 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn gfems() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gfems"))
-}
-
-use crate::common;
+use crate::common::{self, gfems};
 
 fn feeder(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

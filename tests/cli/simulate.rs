@@ -2,17 +2,8 @@
 //! run on the lumped PCC network with both inner-loop schemes, and the argument checks.
 
 use std::path::Path;
-use std::process::Command;
 
-fn gfems() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_gfems"))
-}
-
-fn scenario(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name)
-}
+use crate::common::{gfems, scenario};
 
 /// `gfems simulate` on the Y-Yg + GT scenario writing to `out`, with `args`.
 fn simulate(out: &Path, args: &[&str]) -> std::process::Output {

@@ -3,9 +3,9 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use crate::emt_common;
+use crate::common;
 
-use emt_common::fundamental;
+use common::fundamental;
 use num_complex::Complex64;
 use plant::emt::elements::{
     Breaker, Capacitor, IdealVoltageSource, Inductor, Interruption, Resistor, RlBranch,

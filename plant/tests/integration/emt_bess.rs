@@ -13,9 +13,9 @@
 //!   point of the phasor solution of the final point, and every node within 4e-4 pu
 //!   (lumped) or 5.5e-4 pu (feeder); see [`Bounds`].
 
-use crate::emt_common;
+use crate::common;
 
-use emt_common::fundamental_node_phasors;
+use common::{fundamental_node_phasors, islanded_ieee123};
 use num_complex::Complex64;
 use plant::bess::{BessPlantSpec, GroundingKind, GroundingTransformer, VectorGroup};
 use plant::emt::bess::{BessEmtPlant, EmtPlantOptions, InnerLoop};
@@ -49,22 +49,6 @@ fn configs() -> Vec<(&'static str, BessPlantSpec)> {
     let mut dyg = base.clone();
     dyg.transformer.vector_group = VectorGroup::DeltaYg;
     vec![("Y-Yg", base), ("Y-Yg+GT", gt), ("Delta-Yg", dyg)]
-}
-
-fn islanded_ieee123() -> Network {
-    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../scenarios/ieee123/IEEE123Master.dss");
-    let mut net = plant::dss::read_file(&path).unwrap().network;
-    plant::bess::island(
-        &mut net,
-        &[
-            "Vsource.source".into(),
-            "Transformer.reg1a".into(),
-            "Line.sw1".into(),
-        ],
-    )
-    .unwrap();
-    net
 }
 
 /// A sequence shunt driven by an unbalanced ideal source draws `Y V` per phase: the

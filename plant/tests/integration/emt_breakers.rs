@@ -12,9 +12,9 @@
 //!   its set point.
 //! - The PV current limit: a set point beyond it gives `|i_dq| = i_max`.
 
-use crate::emt_common;
+use crate::common;
 
-use emt_common::fundamental_node_phasors;
+use common::fundamental_node_phasors;
 use num_complex::Complex64;
 use plant::bess::BessPlantSpec;
 use plant::emt::bess::{BessEmtPlant, EmtPlantOptions};

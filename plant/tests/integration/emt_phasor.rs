@@ -5,9 +5,9 @@
 //! phasor solution, runs 10 cycles, and the fundamental of the last 3 cycles is compared
 //! node by node.
 
-use crate::emt_common;
+use crate::common;
 
-use emt_common::fundamental_node_phasors;
+use common::fundamental_node_phasors;
 use num_complex::Complex64;
 use plant::emt::build::NetworkOptions;
 use plant::emt::transformer::{Transformer as EmtTransformer, TransformerOptions};
@@ -373,7 +373,7 @@ fn three_limb_zero_sequence_path() {
         );
         ts.push(sim.time());
     }
-    let i = emt_common::fundamental(&xs, &ts, 60.0);
+    let i = common::fundamental(&xs, &ts, 60.0);
     let vb = 4160.0 / 3f64.sqrt();
     let zb = vb * vb / (5e6 / 3.0);
     let zm = 1.0 / Complex64::new(0.005, -0.005) * zb;

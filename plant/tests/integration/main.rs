@@ -7,7 +7,7 @@
 //! folders, no change of the process's environment or working directory. Run one
 //! module with `cargo test --release -p plant --test integration -- emt_bess::`.
 
-mod emt_common;
+mod common;
 
 mod bess_sequence_impedance;
 mod dss_reader;

@@ -1,8 +1,9 @@
 //! PUF-VUF curves: the calibrated point, the two predictions checked against the
 //! closed-form estimate from the sequence impedances, and physical invariants.
 
+use crate::common::islanded_ieee123;
 use num_complex::Complex64;
-use plant::bess::{self, BessPlantSpec, GroundingKind, GroundingTransformer, VectorGroup};
+use plant::bess::{BessPlantSpec, GroundingKind, GroundingTransformer, VectorGroup};
 use plant::unbalance::*;
 
 /// The shipped calibration (scenarios/*.toml `zm0_x_pu`).
@@ -18,24 +19,6 @@ fn spec(group: VectorGroup, gt: bool) -> BessPlantSpec {
         z0_pu: Complex64::new(0.0, 0.6185),
     });
     s
-}
-
-fn islanded_ieee123() -> plant::network::Network {
-    let path = std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scenarios/ieee123/IEEE123Master.dss"
-    ));
-    let mut net = plant::dss::read_file(path).unwrap().network;
-    bess::island(
-        &mut net,
-        &[
-            "Vsource.source".into(),
-            "Transformer.reg1a".into(),
-            "Line.sw1".into(),
-        ],
-    )
-    .unwrap();
-    net
 }
 
 /// The calibrated point: on the calibration curve (lumped loads, unity pf, half load,

@@ -1,4 +1,6 @@
-//! Helpers shared by the EMT tests (`emt_basic`, `emt_bess`, `emt_breakers`, `emt_phasor`).
+//! Helpers shared by the integration tests: the EMT ones' fundamental phasors (`emt_basic`,
+//! `emt_bess`, `emt_breakers`, `emt_phasor`), the islanded IEEE 123 feeder (`emt_bess`,
+//! `unbalance_curves`).
 #![allow(dead_code)]
 
 use num_complex::Complex64;
@@ -35,4 +37,21 @@ pub fn fundamental(x: &[f64], t: &[f64], f: f64) -> Complex64 {
         .map(|(&x, &t)| x * Complex64::from_polar(1.0, -w * t))
         .sum();
     s * (2f64.sqrt() / x.len() as f64)
+}
+
+/// The IEEE 123 feeder islanded: its source, regulator `reg1a` and switch `sw1` disabled.
+pub fn islanded_ieee123() -> plant::network::Network {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/ieee123/IEEE123Master.dss");
+    let mut net = plant::dss::read_file(&path).unwrap().network;
+    plant::bess::island(
+        &mut net,
+        &[
+            "Vsource.source".into(),
+            "Transformer.reg1a".into(),
+            "Line.sw1".into(),
+        ],
+    )
+    .unwrap();
+    net
 }
