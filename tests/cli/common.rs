@@ -1,6 +1,4 @@
-//! Helpers shared by the end-to-end tests of the binary (`frictions`, `output_safety`,
-//! `powerflow`, `run`, `run_hardware`, `serve`); each module uses some of them.
-#![allow(dead_code)]
+//! Helpers shared by the end-to-end tests of the binary; each module uses some of them.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,7 +1,6 @@
 //! Helpers shared by the integration tests: the EMT ones' fundamental phasors (`emt_basic`,
 //! `emt_bess`, `emt_breakers`, `emt_phasor`), the islanded IEEE 123 feeder (`emt_bess`,
 //! `unbalance_curves`).
-#![allow(dead_code)]
 
 use num_complex::Complex64;
 use plant::emt::Simulation;
