@@ -623,14 +623,11 @@ pub fn plan_profiles(
         };
         let independent = vplan.is_some() && passes > 1;
         let outs: Vec<IntervalPass> = if independent {
-            let threads = std::thread::available_parallelism()
-                .map_or(1, |k| k.get())
-                .clamp(1, 8)
-                .min(n.max(1));
-            let chunk = n.div_ceil(threads);
+            let threads = std::thread::available_parallelism().map_or(1, |k| k.get().min(8));
+            let chunk = n.div_ceil(threads).max(1);
             let parts: Vec<Result<Vec<IntervalPass>, DayAheadError>> = std::thread::scope(|sc| {
                 let handles: Vec<_> = (0..n)
-                    .step_by(chunk.max(1))
+                    .step_by(chunk)
                     .map(|lo| {
                         let hi = (lo + chunk).min(n);
                         let mut own = plant.clone();
@@ -845,21 +842,10 @@ impl PassContext<'_> {
             v: Vec::new(),
         };
         let st = &out.st;
+        let (served, served_q) = pr.served(t, &shed);
         for k in 0..3 {
-            let served: f64 = pr
-                .groups
-                .iter()
-                .zip(&shed)
-                .map(|(g, x)| (1.0 - x) * g.p_kw[t][k])
-                .sum();
-            let served_q: f64 = pr
-                .groups
-                .iter()
-                .zip(&shed)
-                .map(|(g, x)| (1.0 - x) * g.q_kvar[t][k])
-                .sum();
-            out.loss[k] = st.p_kw[k] - (served - pv_used / 3.0);
-            out.qf[k] = st.q_kvar[k] - served_q;
+            out.loss[k] = st.p_kw[k] - (served[k] - pv_used / 3.0);
+            out.qf[k] = st.q_kvar[k] - served_q[k];
             out.err_kw = out.err_kw.max((st.p_kw[k] - plan.p_kw[t][k]).abs());
             out.err_kvar = out.err_kvar.max((st.q_kvar[k] - plan.q_kvar[t][k]).abs());
         }

@@ -446,6 +446,8 @@ pub struct RealTime {
     variation: Variation,
     /// The inverter's short-time rating per phase, kVA (the reserve's limit).
     s_short_phase_kva: f64,
+    /// The PV plant's rating, kW (0 without one).
+    pv_rating_kw: f64,
 }
 
 impl RealTime {
@@ -463,6 +465,10 @@ impl RealTime {
             message: e.to_string(),
         })?;
         let model0 = model.clone();
+        let pv_rating_kw = model
+            .handles
+            .pv
+            .map_or(0.0, |i| model.pf.network().inverters[i].rating_va / 1e3);
         let vplan = day_ahead::VoltagePlan::of(s, &model);
         let b = &da.problem.bess;
         let state = RealTimeState {
@@ -503,6 +509,7 @@ impl RealTime {
             0.0
         };
         Ok(Self {
+            pv_rating_kw,
             value_floor,
             settings: RealTimeSettings::from_scenario(s),
             limit: da.limit,
@@ -602,16 +609,13 @@ impl RealTime {
             return (1.0, 1.0);
         }
         let da = &self.da.problem;
-        let pv_kw = self.model0.handles.pv.map_or(0.0, |i| {
-            self.model0.pf.network().inverters[i].rating_va / 1e3
-        });
         let load_kw: f64 = da
             .groups
             .iter()
             .map(|g| g.p_kw.first().map_or(0.0, |p| p.iter().sum::<f64>()))
             .sum();
         (
-            track.pv_factor(0.05 * pv_kw),
+            track.pv_factor(0.05 * self.pv_rating_kw),
             track.load_factor(0.01 * load_kw),
         )
     }
@@ -760,19 +764,14 @@ impl RealTime {
                     let used = da.pv_avail_kw[k] - plan.curtail_kw[k];
                     let (rho_pv, rho_load) = (at_lead(rho_pv, k - t), at_lead(rho_load, k - t));
                     let pv_lack = ((1.0 - rho_pv) * da.pv_avail_kw[k]).min(used).max(0.0);
-                    let served: f64 = da
-                        .groups
-                        .iter()
-                        .zip(&plan.shed_fraction)
-                        .map(|(g, x)| (1.0 - x[k]) * g.p_kw[k].iter().sum::<f64>())
-                        .sum();
+                    let shed: Vec<f64> = plan.shed_fraction.iter().map(|g| g[k]).collect();
+                    let served: f64 = da.served(k, &shed).0.iter().sum();
                     pv_lack + (rho_load - 1.0) * served
                 })
                 .sum();
             let lack_pct = 100.0 * lack_kw * da.dt_h() / (da.bess.eta_discharge * da.bess.e_kwh);
-            let target = (plan.soc_pct[end] + lack_pct).min(pr.bess.soc_max_pct);
             pr.soc_target = Some(SocTarget {
-                soc_pct: target.max(plan.soc_pct[end].min(pr.bess.soc_max_pct)),
+                soc_pct: (plan.soc_pct[end] + lack_pct).min(pr.bess.soc_max_pct),
                 per_kwh: price,
             });
         }
@@ -900,21 +899,10 @@ impl RealTime {
             let mut loss = [0.0; 3];
             let mut qf = [0.0; 3];
             let mut err = 0.0f64;
+            let (served, served_q) = pr.served(0, &shed);
             for k in 0..3 {
-                let served: f64 = pr
-                    .groups
-                    .iter()
-                    .zip(&shed)
-                    .map(|(g, x)| (1.0 - x) * g.p_kw[0][k])
-                    .sum();
-                let served_q: f64 = pr
-                    .groups
-                    .iter()
-                    .zip(&shed)
-                    .map(|(g, x)| (1.0 - x) * g.q_kvar[0][k])
-                    .sum();
-                loss[k] = st.p_kw[k] - (served - pv_used / 3.0) + bias_p[k];
-                qf[k] = st.q_kvar[k] - served_q + self.state.q_bias_kvar[k];
+                loss[k] = st.p_kw[k] - (served[k] - pv_used / 3.0) + bias_p[k];
+                qf[k] = st.q_kvar[k] - served_q[k] + self.state.q_bias_kvar[k];
                 err = err.max((st.p_kw[k] + bias_p[k] - plan.p_kw[0][k]).abs());
             }
             let cone = if self.limit == LimitModel::Sequence {
@@ -987,12 +975,7 @@ impl RealTime {
         }
         let curtail = plan.curtail_kw[0];
         let pv_used = actual.pv_avail_kw - curtail;
-        let pv_rating_kw = self
-            .model
-            .handles
-            .pv
-            .map(|i| self.model.pf.network().inverters[i].rating_va / 1e3)
-            .unwrap_or(0.0);
+        let pv_rating_kw = self.pv_rating_kw;
         // PV set point: what the plan uses when it curtails; otherwise as much more as
         // the BESS can absorb on its most loaded phase within its (scaled) rating, so
         // that PV rising inside the interval cannot overload the BESS.

@@ -60,6 +60,20 @@ impl DispatchProblem {
         self.pv_avail_kw.len()
     }
 
+    /// Demand served in interval `t` with each group's shed fraction `shed` (problem
+    /// order): per phase, kW and kvar.
+    pub fn served(&self, t: usize, shed: &[f64]) -> ([f64; 3], [f64; 3]) {
+        let mut p = [0.0; 3];
+        let mut q = [0.0; 3];
+        for (g, x) in self.groups.iter().zip(shed) {
+            for k in 0..3 {
+                p[k] += (1.0 - x) * g.p_kw[t][k];
+                q[k] += (1.0 - x) * g.q_kvar[t][k];
+            }
+        }
+        (p, q)
+    }
+
     /// Interval length, h.
     pub fn dt_h(&self) -> f64 {
         self.dt_s / 3600.0
