@@ -663,6 +663,7 @@ pub fn plan_profiles(
         let mut offsets = Vec::with_capacity(n);
         let mut cones = Vec::new();
         let mut vrows = Vec::with_capacity(n);
+        let mut slopes = Vec::with_capacity(n);
         err_kw = 0.0f64;
         v_fit = VoltageFit::new();
         let mut err_kvar = 0.0f64;
@@ -685,6 +686,7 @@ pub fn plan_profiles(
                 ));
             }
             seq_models[t] = o.model;
+            slopes.push(Some(o.slope));
             offsets.push(o.offset);
             loss.push(o.loss);
             qf.push(o.qf);
@@ -723,6 +725,7 @@ pub fn plan_profiles(
         }
         pr.loss_kw = loss;
         pr.q_feeder_kvar = qf;
+        pr.loss_slope = slopes;
         if s.ems.puf_basis != crate::scenario::PufBasis::Meter {
             pr.puf_offset_kw = offsets;
         }
@@ -792,6 +795,51 @@ struct IntervalPass {
     offset: [f64; 3],
     /// The plant's solution.
     v: Vec<Complex64>,
+    /// The losses' slope at the plant's point.
+    slope: problem::LossSlope,
+}
+
+/// The slope of interval `t`'s losses and feeder Q (what the BESS's meter power differs
+/// from the balance's served demand and PV by) at the plant's point `lin`, reached at
+/// shed fractions `x0`, curtailment `c0_kw` and set point `vset0_pu`: the meter's
+/// response to each decision less the balance's own (`-demand` per unit shed, `+1/3`
+/// per kW curtailed).
+fn loss_slope(
+    pr: &DispatchProblem,
+    t: usize,
+    lin: &crate::voltage::Linearised,
+    x0: &[f64],
+    c0_kw: f64,
+    vset0_pu: f64,
+) -> problem::LossSlope {
+    let kw = |s: &[Complex64; 3]| s.map(|x| x.re / 1e3);
+    let kvar = |s: &[Complex64; 3]| s.map(|x| x.im / 1e3);
+    let third = 1.0 / 3.0;
+    // Shedding all of a group takes its demand off the balance: the meter's change
+    // less that is the losses'.
+    let (dp_shed_kw, dq_shed_kvar) = pr
+        .groups
+        .iter()
+        .zip(&lin.ds_shed)
+        .map(|(g, ds)| {
+            let (p, q) = (kw(ds), kvar(ds));
+            (
+                [0, 1, 2].map(|k| p[k] + g.p_kw[t][k]),
+                [0, 1, 2].map(|k| q[k] + g.q_kvar[t][k]),
+            )
+        })
+        .unzip();
+    problem::LossSlope {
+        x0: x0.to_vec(),
+        c0_kw,
+        vset0_pu,
+        dp_shed_kw,
+        dq_shed_kvar,
+        dp_curtail: kw(&lin.ds_curtail).map(|d| d - third),
+        dq_curtail: kvar(&lin.ds_curtail),
+        dp_vset_kw: kw(&lin.ds_vset),
+        dq_vset_kvar: kvar(&lin.ds_vset),
+    }
 }
 
 impl PassContext<'_> {
@@ -824,10 +872,15 @@ impl PassContext<'_> {
         let st = plant.solve(t, &m, &shed, pv_used)?;
         let taps = self.first.then(|| plant.pf.tap_positions());
         let mut fit = VoltageFit::new();
+        // The sensitivities at the plant's point: the voltage rows (when node voltages
+        // are in the plan) and the losses' slope.
+        let nodes = self.vplan.map_or(&[][..], |v| &v.nodes[..]);
+        let lin = crate::voltage::linearise(plant, nodes, &m, &shed);
         let vrows = self.vplan.map(|v| {
             let old = pr.voltage.get(t).map_or(&[][..], |r| &r[..]);
-            v.relinearise(plant, old, &m, &shed, plan.curtail_kw[t], vset_t, &mut fit)
+            v.relinearise(&lin, old, &shed, plan.curtail_kw[t], vset_t, &mut fit)
         });
+        let slope = loss_slope(pr, t, &lin, &shed, plan.curtail_kw[t], vset_t);
         let mut out = IntervalPass {
             st,
             taps,
@@ -840,6 +893,7 @@ impl PassContext<'_> {
             model: None,
             offset: [0.0; 3],
             v: Vec::new(),
+            slope,
         };
         let st = &out.st;
         let (served, served_q) = pr.served(t, &shed);
@@ -864,7 +918,7 @@ impl PassContext<'_> {
                 model
             } else {
                 Some(
-                    unbalance::sequence_model_at(&mut plant.pf, &plant.handles, plant.probes)
+                    unbalance::sequence_model_incremental(&plant.pf, &plant.handles, plant.probes)
                         .map_err(|e| DayAheadError::Plant {
                             interval: t,
                             message: e.to_string(),
@@ -1008,15 +1062,13 @@ impl VoltagePlan {
     #[allow(clippy::too_many_arguments)]
     pub fn relinearise(
         &self,
-        plant: &mut PlanningPlant,
+        lin: &crate::voltage::Linearised,
         old: &[VoltageRow],
-        m: &[f64],
         x: &[f64],
         c_kw: f64,
         vset_pu: f64,
         fit: &mut VoltageFit,
     ) -> Vec<VoltageRow> {
-        let lin = crate::voltage::linearise(plant, &self.nodes, m, x);
         for &v in &lin.v_pu {
             fit.excess_pu = fit
                 .excess_pu
@@ -1033,7 +1085,7 @@ impl VoltagePlan {
         }
         let keep: Vec<String> = old.iter().map(|r| r.node.clone()).collect();
         let rows = crate::voltage::rows(
-            &lin,
+            lin,
             &self.limits,
             x,
             c_kw,

@@ -876,16 +876,14 @@ impl RealTime {
             // Node voltages of the present interval, re-linearised at the model's point.
             let mut v_fit = day_ahead::VoltageFit::new();
             let vrows = self.vplan.as_ref().map(|v| {
-                let old = pr.voltage.first().map_or(&[][..], |r| &r[..]);
-                v.relinearise(
+                let lin = crate::voltage::linearise(
                     &mut self.model,
-                    old,
+                    &v.nodes,
                     &actual.multipliers,
                     &shed,
-                    plan.curtail_kw[0],
-                    vset,
-                    &mut v_fit,
-                )
+                );
+                let old = pr.voltage.first().map_or(&[][..], |r| &r[..]);
+                v.relinearise(&lin, old, &shed, plan.curtail_kw[0], vset, &mut v_fit)
             });
             // Nodes near a limit enter the plan at least once: the plant's check is of
             // the plan's point, the rows also hold the reserve's.

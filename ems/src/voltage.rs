@@ -51,7 +51,20 @@ pub struct Linearised {
     pub d_curtail: Vec<f64>,
     /// Per node: d|V| / d(BESS set point pu), pu per pu.
     pub d_vset: Vec<f64>,
+    /// The BESS's power per phase at its meter at this point (P + jQ), VA.
+    pub s_meter: [Complex64; 3],
+    /// Per group: its change per unit shed fraction, VA.
+    pub ds_shed: Vec<[Complex64; 3]>,
+    /// Its change per kW of PV curtailed, VA per kW.
+    pub ds_curtail: [Complex64; 3],
+    /// Its change per pu of the BESS set point, VA per pu.
+    pub ds_vset: [Complex64; 3],
 }
+
+/// Fixed-point steps of [`plant::phasor::PowerFlow::incremental_response`] in the
+/// sensitivities: the loads' own voltage laws (constant power, current, impedance) in
+/// place of the constant admittance `Y` holds them at.
+pub const RESPONSE_REFINEMENTS: usize = 1;
 
 /// Every phase node of a bus with a load, and the PCC's phase nodes (the plant's own
 /// buses excluded), in power-flow order.
@@ -100,6 +113,11 @@ pub fn linearise(
     let plant: &PlanningPlant = plant;
     let pf = &plant.pf;
     let v = pf.voltages();
+    let zero = Complex64::new(0.0, 0.0);
+    let meter = |dv: &[Complex64]| -> [Complex64; 3] {
+        plant::bess::meter_power_response(pf, &plant.handles, dv).unwrap_or([zero; 3])
+    };
+    let response = |inj: &[(usize, Complex64)]| pf.incremental_response(inj, RESPONSE_REFINEMENTS);
     let info = pf.nodes();
     let mag = |dv: &[Complex64]| -> Vec<f64> {
         nodes
@@ -121,17 +139,20 @@ pub fn linearise(
         .collect();
     // Groups: removing the whole group injects back the currents its loads draw.
     let mut d_shed = vec![Vec::with_capacity(plant.members.len()); nodes.len()];
+    let mut ds_shed = Vec::with_capacity(group_inj.len());
     for inj in &group_inj {
         let dv = if inj.is_empty() {
-            vec![Complex64::new(0.0, 0.0); v.len()]
+            vec![zero; v.len()]
         } else {
-            pf.linear_response(inj)
+            response(inj)
         };
         for (n, d) in mag(&dv).into_iter().enumerate() {
             d_shed[n].push(d);
         }
+        ds_shed.push(meter(&dv));
     }
     // PV: 1 kW less of balanced positive-sequence current at the PCC.
+    let mut ds_curtail = [zero; 3];
     let d_curtail = match plant.handles.pv {
         Some(_) => {
             let pcc = &plant.handles.pcc_bus;
@@ -150,7 +171,9 @@ pub fn linearise(
                     .zip(cur)
                     .filter_map(|(k, c)| k.map(|k| (k, -c)))
                     .collect();
-                mag(&pf.linear_response(&inj))
+                let dv = response(&inj);
+                ds_curtail = meter(&dv);
+                mag(&dv)
             } else {
                 vec![0.0; nodes.len()]
             }
@@ -165,16 +188,25 @@ pub fn linearise(
         .into_iter()
         .map(|(k, i)| (k, i / scale))
         .collect();
-    let per_scale = mag(&pf.linear_response(&inj));
+    let dv = response(&inj);
+    let per_scale = mag(&dv);
     // The set point in pu of the inverter base: scale = v_set / v_set0.
     let v_set0 = plant.v_setpoint0_pu;
     let d_vset = per_scale.iter().map(|d| d / v_set0).collect();
+    let ds_vset = meter(&dv).map(|d| d / v_set0);
+    let s_meter = plant::bess::measure(pf, &plant.handles)
+        .map(|st| [0, 1, 2].map(|k| Complex64::new(st.p_w[k], st.q_var[k])))
+        .unwrap_or([zero; 3]);
     Linearised {
         nodes: nodes.to_vec(),
         v_pu,
         d_shed,
         d_curtail,
         d_vset,
+        s_meter,
+        ds_shed,
+        ds_curtail,
+        ds_vset,
     }
 }
 
@@ -183,6 +215,9 @@ pub fn linearise(
 /// limit binds first; a node left out that the plant then finds beyond a limit enters at
 /// the next pass.
 pub const ROWS_PER_SIDE: usize = 4;
+
+/// Most rows per interval and side when the nodes are beyond the limit.
+pub const BEYOND_ROWS_PER_SIDE: usize = 12;
 
 /// Two rows whose sensitivities have a cosine above this are one constraint (the one
 /// nearer its limit is kept).
@@ -226,15 +261,26 @@ pub fn rows(
         v.push(lin.d_vset[n]);
         v
     };
-    let cos = |a: &[f64], b: &[f64]| -> f64 {
-        let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-        let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
-        let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if na > 0.0 && nb > 0.0 {
-            dot / (na * nb)
-        } else {
-            1.0
+    // How far a node's voltage has to move to reach its side's limit less the margin
+    // (positive: it has to rise on the lower side, fall on the upper).
+    let gap = |n: usize, side: RowSide| -> f64 {
+        match side {
+            RowSide::Upper => lin.v_pu[n] - (lim.hi_pu - lim.margin_pu),
+            _ => lim.lo_pu + lim.margin_pu - lin.v_pu[n],
         }
+    };
+    // Node `b`'s row is implied by node `a`'s when their sensitivities are parallel,
+    // `s_b = l s_a` (cosine above PARALLEL_COS), and the move that takes `a` to its
+    // limit takes `b` to its own: `l gap_a >= gap_b`.
+    let implied = |a: &[f64], gap_a: f64, b: &[f64], gap_b: f64| -> bool {
+        let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        let na: f64 = a.iter().map(|x| x * x).sum::<f64>();
+        let nb: f64 = b.iter().map(|x| x * x).sum::<f64>();
+        if na <= 0.0 || nb <= 0.0 {
+            return na <= 0.0 && nb <= 0.0;
+        }
+        let cos = dot / (na * nb).sqrt();
+        cos >= PARALLEL_COS && (dot / na) * gap_a >= gap_b
     };
     // Picked nodes, each with the limits its row holds.
     let mut pick: Vec<(usize, RowSide)> = Vec::new();
@@ -243,21 +289,42 @@ pub fn rows(
         None => pick.push((n, side)),
     };
     for (cands, side) in [(near_lo, RowSide::Lower), (near_hi, RowSide::Upper)] {
-        let mut taken: Vec<Vec<f64>> = Vec::new();
+        let mut taken: Vec<(Vec<f64>, f64)> = Vec::new();
         for n in cands {
-            if taken.len() >= ROWS_PER_SIDE {
+            // Beyond the limit (by more than the margin), a node has a row of its own:
+            // the plan's moves need not be along the sensitivity it parallels.
+            let beyond = gap(n, side) > lim.margin_pu;
+            if taken.len()
+                >= if beyond {
+                    BEYOND_ROWS_PER_SIDE
+                } else {
+                    ROWS_PER_SIDE
+                }
+            {
                 break;
             }
             let sv = sens(n);
-            if taken.iter().all(|t| cos(t, &sv) < PARALLEL_COS) {
-                taken.push(sv);
+            let g = gap(n, side);
+            if beyond || !taken.iter().any(|(t, gt)| implied(t, *gt, &sv, g)) {
+                taken.push((sv, g));
                 add(n, side);
             }
         }
     }
     if active {
-        add(order[0], RowSide::Lower);
-        add(order[order.len() - 1], RowSide::Upper);
+        // The lowest and the highest node of each phase: shedding with the taps held
+        // moves the phases apart, and the set point moves them all.
+        for phase in ['1', '2', '3'] {
+            let on: Vec<usize> = order
+                .iter()
+                .copied()
+                .filter(|&n| lin.nodes[n].1.ends_with(phase))
+                .collect();
+            if let (Some(&lo), Some(&hi)) = (on.first(), on.last()) {
+                add(lo, RowSide::Lower);
+                add(hi, RowSide::Upper);
+            }
+        }
     }
     for (n, (_, name)) in lin.nodes.iter().enumerate() {
         if !keep.contains(name) {

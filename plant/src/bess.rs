@@ -602,6 +602,33 @@ pub fn inverter_currents_a(pf: &PowerFlow, h: &BessHandles) -> Result<[Complex64
     Ok([-i[0], -i[1], -i[2]])
 }
 
+/// The first-order change of the BESS's complex power per phase at the PCC (the
+/// quantity [`measure`] gives as `p_w + j q_var`, VA) for a change `dv` of the node
+/// voltages (V, in the order of [`PowerFlow::nodes`], e.g. from
+/// [`PowerFlow::incremental_response`]): with `I` the BESS current out of the metering
+/// element into the PCC, `dS_k = dV_k conj(I_k) + V_k conj(dI_k)`, `dI = -Y_e dV_e`.
+pub fn meter_power_response(
+    pf: &PowerFlow,
+    h: &BessHandles,
+    dv: &[Complex64],
+) -> Result<[Complex64; 3], BessError> {
+    let e = pf
+        .elements()
+        .iter()
+        .find(|e| e.name == h.meter_line)
+        .ok_or_else(|| BessError::NotInSolution(h.meter_line.clone()))?;
+    let zero = Complex64::new(0.0, 0.0);
+    let i = pf.element_currents(e);
+    let dv_e: Vec<Complex64> = e.nodes.iter().map(|k| k.map_or(zero, |k| dv[k])).collect();
+    let di = e.y.mul_vec(&dv_e);
+    let v = pf.voltages();
+    Ok([0, 1, 2].map(|k| {
+        let c = 3 + k;
+        let vk = e.nodes[c].map_or(zero, |n| v[n]);
+        dv_e[c] * (-i[c]).conj() + vk * (-di[c]).conj()
+    }))
+}
+
 /// Measures the BESS at the PCC.
 pub fn measure(pf: &PowerFlow, h: &BessHandles) -> Result<PccState, BessError> {
     let e = pf

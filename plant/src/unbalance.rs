@@ -1028,6 +1028,29 @@ pub fn sequence_model(
     sequence_model_at(&mut c.pf, &handles, probes)
 }
 
+/// The Jacobian of (Re V2, Im V2, Re V0, Im V0) in the BESS phase powers from six probe
+/// directions: `dx` the powers' change and `dy` the voltages' per direction (columns),
+/// `J = dY dX^-1` (the 6x6 real inverse through the complex helper).
+fn probe_jacobian(dx: &[[f64; 6]; 6], dy: &[[f64; 6]; 4]) -> Result<[[f64; 6]; 4], UnbalanceError> {
+    let mut m = crate::linalg::CMat::zeros(6);
+    for i in 0..6 {
+        for j in 0..6 {
+            m.set(i, j, Complex64::new(dx[i][j], 0.0));
+        }
+    }
+    let inv = m.inverse().ok_or_else(|| UnbalanceError::Solve {
+        case: "sequence-model probes are linearly dependent".into(),
+        source: PhasorError::NoSource,
+    })?;
+    let mut jac = [[0.0; 6]; 4];
+    for i in 0..4 {
+        for j in 0..6 {
+            jac[i][j] = (0..6).map(|k| dy[i][k] * inv.get(k, j).re).sum();
+        }
+    }
+    Ok(jac)
+}
+
 /// Linearises (V2, V0) at the PCC about the present operating point of `pf` by central
 /// differences of the BESS phase powers: the single-phase probe loads `probes` at the
 /// PCC (one per phase) are moved by +-1 % of S/3 in P and in Q, and the resulting change
@@ -1094,23 +1117,7 @@ pub fn sequence_model_at(
     }
     pf.set_voltages(&start_v);
     solve(pf, "sequence-model operating point")?;
-    // J = dY dX^-1 (6x6 real inverse through the complex helper).
-    let mut m = crate::linalg::CMat::zeros(6);
-    for i in 0..6 {
-        for j in 0..6 {
-            m.set(i, j, Complex64::new(dx[i][j], 0.0));
-        }
-    }
-    let inv = m.inverse().ok_or_else(|| UnbalanceError::Solve {
-        case: "sequence-model probes are linearly dependent".into(),
-        source: PhasorError::NoSource,
-    })?;
-    let mut jac = [[0.0; 6]; 4];
-    for i in 0..4 {
-        for j in 0..6 {
-            jac[i][j] = (0..6).map(|k| dy[i][k] * inv.get(k, j).re).sum();
-        }
-    }
+    let jac = probe_jacobian(&dx, &dy)?;
     let (_, y0) = obs(&base);
     Ok(SequenceModel {
         p_w: base.p_w,
@@ -1118,6 +1125,101 @@ pub fn sequence_model_at(
         v1_pu: base.v1_pu,
         v2_pu: [y0[0], y0[1]],
         v0_pu: [y0[2], y0[3]],
+        jacobian: jac,
+    })
+}
+
+/// Fixed-point steps of [`PowerFlow::incremental_response`] in
+/// [`sequence_model_incremental`]: on the default IEEE 123 plant its Jacobian then
+/// differs from [`sequence_model_at`]'s central differences by less than 1e-3 of its
+/// largest entry (`plant/tests`, `sequence_model_methods_agree`).
+pub const SEQUENCE_REFINEMENTS: usize = 3;
+
+/// The same linearisation as [`sequence_model_at`] at the present solution of `pf`,
+/// without new power-flow solutions: each probe direction (1 W, or 1 var, more drawn at
+/// a PCC phase node, `dI = conj(dS / V_k)`) goes through
+/// [`PowerFlow::incremental_response`] (every load on its own voltage law), the BESS's
+/// power change is [`bess::meter_power_response`] of the voltage change and the change
+/// of (V2, V0) its Fortescue transform at the PCC. Six directions of
+/// `1 + SEQUENCE_REFINEMENTS` solves with the factored `Y` each, against the fourteen
+/// power-flow solutions of the central differences. `pf` must hold a converged
+/// solution.
+pub fn sequence_model_incremental(
+    pf: &PowerFlow,
+    handles: &BessHandles,
+    probes: [usize; 3],
+) -> Result<SequenceModel, UnbalanceError> {
+    let base = bess::measure(pf, handles)?;
+    let vbase = base.v_seq.positive.norm() / base.v1_pu;
+    let sph = handles.rating_va / 3.0;
+    let e = pf
+        .elements()
+        .iter()
+        .find(|e| e.name == handles.meter_line)
+        .ok_or_else(|| bess::BessError::NotInSolution(handles.meter_line.clone()))?;
+    let zero = Complex64::new(0.0, 0.0);
+    let pcc: [Option<usize>; 3] = [e.nodes[3], e.nodes[4], e.nodes[5]];
+    let v = pf.voltages();
+    let mut dx = [[0.0; 6]; 6];
+    let mut dy = [[0.0; 6]; 4];
+    for j in 0..6 {
+        let (k, is_q) = (j % 3, j >= 3);
+        // The probe's own nodes (its phase node, and its neutral if it has one).
+        let nodes = pf.load_node_currents(probes[k]);
+        let Some(&(hi, _)) = nodes.first() else {
+            return Err(UnbalanceError::Solve {
+                case: format!("sequence-model probe {k} has no node"),
+                source: PhasorError::NoSource,
+            });
+        };
+        let lo = nodes.get(1).map(|&(n, _)| n);
+        let vb = v[hi] - lo.map_or(zero, |n| v[n]);
+        if vb.norm_sqr() == 0.0 {
+            return Err(UnbalanceError::Solve {
+                case: format!("sequence-model probe {k} has no voltage"),
+                source: PhasorError::NoSource,
+            });
+        }
+        let ds = if is_q {
+            Complex64::new(0.0, sph)
+        } else {
+            Complex64::new(sph, 0.0)
+        };
+        let di = (ds / vb).conj();
+        let mut inj = vec![(hi, -di)];
+        if let Some(n) = lo {
+            inj.push((n, di));
+        }
+        let dv = pf.incremental_response(&inj, SEQUENCE_REFINEMENTS);
+        let s = bess::meter_power_response(pf, handles, &dv)?;
+        let x = [
+            s[0].re / sph,
+            s[1].re / sph,
+            s[2].re / sph,
+            s[0].im / sph,
+            s[1].im / sph,
+            s[2].im / sph,
+        ];
+        let dseq = crate::sequence::fortescue(pcc.map(|n| n.map_or(zero, |n| dv[n])));
+        let v2 = rotate_to_v1(&base, dseq.negative, vbase);
+        let v0 = rotate_to_v1(&base, dseq.zero, vbase);
+        let y = [v2[0], v2[1], v0[0], v0[1]];
+        for i in 0..6 {
+            dx[i][j] = x[i];
+        }
+        for i in 0..4 {
+            dy[i][j] = y[i];
+        }
+    }
+    let jac = probe_jacobian(&dx, &dy)?;
+    let v2 = rotate_to_v1(&base, base.v_seq.negative, vbase);
+    let v0 = rotate_to_v1(&base, base.v_seq.zero, vbase);
+    Ok(SequenceModel {
+        p_w: base.p_w,
+        q_var: base.q_var,
+        v1_pu: base.v1_pu,
+        v2_pu: v2,
+        v0_pu: v0,
         jacobian: jac,
     })
 }

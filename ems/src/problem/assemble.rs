@@ -316,34 +316,61 @@ pub(super) fn build(
 
     for t in 0..t_n {
         let pv = pr.pv_avail_kw[t] / pb;
-        // Balances.
+        // Balances: p = served(x) - (pv - c)/3 + loss(x, c, v), and the same for q,
+        // with the losses moving along their slope (if any) about its point.
+        let slope = pr.loss_slope_at(t);
         for k in 0..3 {
-            entries.clear();
-            entries.push((p(t, k), 1.0));
-            let mut rhs = -pv / 3.0 + pr.loss(t, k) / pb;
-            for (gi, g) in pr.groups.iter().enumerate() {
-                let d = g.p_kw[t][k] / pb;
-                rhs += d;
-                match shed[gi][t] {
-                    Shed::Var(j) => entries.push((j, d)),
-                    Shed::Fixed(v) => rhs -= v * d,
+            for reactive in [false, true] {
+                entries.clear();
+                entries.push((if reactive { qv(t, k) } else { p(t, k) }, 1.0));
+                let mut rhs = if reactive {
+                    pr.q_feeder(t, k) / pb
+                } else {
+                    -pv / 3.0 + pr.loss(t, k) / pb
+                };
+                let mut c_coef = if reactive { 0.0 } else { -1.0 / 3.0 };
+                if let Some(sl) = slope {
+                    // loss + a (x - x0): the slope's terms go to the left as -a x.
+                    let (dc, dv) = if reactive {
+                        (sl.dq_curtail[k], sl.dq_vset_kvar[k] / pb)
+                    } else {
+                        (sl.dp_curtail[k], sl.dp_vset_kw[k] / pb)
+                    };
+                    c_coef -= dc;
+                    rhs -= dc * sl.c0_kw / pb;
+                    match vset0 {
+                        Some(v0) => {
+                            entries.push((v0 + t, -dv));
+                            rhs -= dv * sl.vset0_pu;
+                        }
+                        None => {}
+                    }
                 }
-            }
-            entries.push((c0 + t, -1.0 / 3.0));
-            eq.push(&entries, rhs);
-
-            entries.clear();
-            entries.push((qv(t, k), 1.0));
-            let mut rhs = pr.q_feeder(t, k) / pb;
-            for (gi, g) in pr.groups.iter().enumerate() {
-                let d = g.q_kvar[t][k] / pb;
-                rhs += d;
-                match shed[gi][t] {
-                    Shed::Var(j) => entries.push((j, d)),
-                    Shed::Fixed(v) => rhs -= v * d,
+                for (gi, g) in pr.groups.iter().enumerate() {
+                    let d = if reactive {
+                        g.q_kvar[t][k]
+                    } else {
+                        g.p_kw[t][k]
+                    } / pb;
+                    let a = slope.map_or(0.0, |sl| {
+                        if reactive {
+                            sl.dq_shed_kvar[gi][k]
+                        } else {
+                            sl.dp_shed_kw[gi][k]
+                        }
+                    }) / pb;
+                    let x0 = slope.map_or(0.0, |sl| sl.x0[gi]);
+                    rhs += d - a * x0;
+                    match shed[gi][t] {
+                        Shed::Var(j) => entries.push((j, d - a)),
+                        Shed::Fixed(v) => rhs -= v * (d - a),
+                    }
                 }
+                if c_coef != 0.0 {
+                    entries.push((c0 + t, c_coef));
+                }
+                eq.push(&entries, rhs);
             }
-            eq.push(&entries, rhs);
         }
         // DC side.
         eq.push(

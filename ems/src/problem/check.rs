@@ -136,8 +136,9 @@ pub fn check_plan(pr: &DispatchProblem, plan: &Plan, tol_pu: f64) -> Feasibility
             }
         }
         for k in 0..3 {
-            let mut p = -(pr.pv_avail_kw[t] - c) / 3.0 + pr.loss(t, k);
-            let mut q = pr.q_feeder(t, k);
+            let (loss, q_feeder) = pr.loss_at_plan(t, k, &plan.shed_fraction, c, &plan.vset_pu);
+            let mut p = -(pr.pv_avail_kw[t] - c) / 3.0 + loss;
+            let mut q = q_feeder;
             for (g, grp) in pr.groups.iter().enumerate() {
                 let f = plan.shed_fraction[g][t];
                 p += (1.0 - f) * grp.p_kw[t][k];

@@ -295,6 +295,57 @@ pub struct VoltageRow {
     pub side: RowSide,
 }
 
+/// How an interval's losses (`loss_kw`) and feeder reactive power (`q_feeder_kvar`) move
+/// with the decisions about the point they were taken at, from the plant's first-order
+/// response (the BESS's power at its meter less what the problem's balance already
+/// counts: the served demand and the PV):
+///
+/// ```text
+/// loss_k(x, c, v) = loss_k + sum_g dp_shed[g][k] (x_g - x0_g) + dp_curtail[k] (c - c0)
+///                 + dp_vset[k] (v - vset0)
+/// ```
+///
+/// and the same for Q. With it the plan and the plant converge in a Newton-like way
+/// instead of by repeated substitution of the losses.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossSlope {
+    /// Shed fractions at the point, per group.
+    pub x0: Vec<f64>,
+    /// Curtailment at the point, kW.
+    pub c0_kw: f64,
+    /// BESS set point at the point, pu.
+    pub vset0_pu: f64,
+    /// Per group, per phase: d loss / d x, kW per unit fraction.
+    pub dp_shed_kw: Vec<[f64; 3]>,
+    /// Per group, per phase: d q_feeder / d x, kvar per unit fraction.
+    pub dq_shed_kvar: Vec<[f64; 3]>,
+    /// Per phase: d loss / d c, kW per kW.
+    pub dp_curtail: [f64; 3],
+    /// Per phase: d q_feeder / d c, kvar per kW.
+    pub dq_curtail: [f64; 3],
+    /// Per phase: d loss / d v, kW per pu.
+    pub dp_vset_kw: [f64; 3],
+    /// Per phase: d q_feeder / d v, kvar per pu.
+    pub dq_vset_kvar: [f64; 3],
+}
+
+impl LossSlope {
+    /// The change of (loss kW, feeder kvar) on phase `k` at shed fractions `x` (per
+    /// group), curtailment `c_kw` and set point `vset_pu`.
+    pub fn delta(&self, k: usize, x: &dyn Fn(usize) -> f64, c_kw: f64, vset_pu: f64) -> (f64, f64) {
+        let mut p = self.dp_curtail[k] * (c_kw - self.c0_kw)
+            + self.dp_vset_kw[k] * (vset_pu - self.vset0_pu);
+        let mut q = self.dq_curtail[k] * (c_kw - self.c0_kw)
+            + self.dq_vset_kvar[k] * (vset_pu - self.vset0_pu);
+        for (g, x0) in self.x0.iter().enumerate() {
+            let d = x(g) - x0;
+            p += self.dp_shed_kw[g][k] * d;
+            q += self.dq_shed_kvar[g][k] * d;
+        }
+        (p, q)
+    }
+}
+
 /// The limits a [`VoltageRow`] holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -452,6 +503,11 @@ pub struct DispatchProblem {
     /// The feeder's own reactive consumption per interval and phase, kvar; empty = 0.
     #[serde(default)]
     pub q_feeder_kvar: Vec<[f64; 3]>,
+    /// Per interval, how `loss_kw` and `q_feeder_kvar` move with the decisions about
+    /// the point they were taken at (the plant's sensitivities); empty, or `None` for an
+    /// interval: constant.
+    #[serde(default)]
+    pub loss_slope: Vec<Option<LossSlope>>,
     /// The battery.
     pub bess: Bess,
     /// Rating constraint form.

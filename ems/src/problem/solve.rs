@@ -492,14 +492,20 @@ impl DispatchProblem {
                 *v = v.clamp(0.0, hi);
             }
         }
+        let vset_pu: Vec<f64> = built
+            .vset0
+            .map(|v0| (0..t_n).map(|t| x[v0 + t]).collect())
+            .unwrap_or_default();
         // Derived quantities recomputed from the decisions (exact balances).
         let mut p_kw = vec![[0.0; 3]; t_n];
         let mut q_kvar = vec![[0.0; 3]; t_n];
         let mut shed_kw = vec![[0.0; 3]; t_n];
         for t in 0..t_n {
             for k in 0..3 {
-                let mut p = -(self.pv_avail_kw[t] - curtail_kw[t]) / 3.0 + self.loss(t, k);
-                let mut q = self.q_feeder(t, k);
+                let (loss, q_feeder) =
+                    self.loss_at_plan(t, k, &shed_fraction, curtail_kw[t], &vset_pu);
+                let mut p = -(self.pv_avail_kw[t] - curtail_kw[t]) / 3.0 + loss;
+                let mut q = q_feeder;
                 for (g, grp) in self.groups.iter().enumerate() {
                     let f = shed_fraction[g][t];
                     p += (1.0 - f) * grp.p_kw[t][k];
@@ -555,10 +561,7 @@ impl DispatchProblem {
             soc_kwh,
             soc_pct,
             puf,
-            vset_pu: built
-                .vset0
-                .map(|v0| (0..t_n).map(|t| x[v0 + t]).collect())
-                .unwrap_or_default(),
+            vset_pu,
             objective: ObjectiveTerms::default(),
             totals: Totals::default(),
             rounding,

@@ -23,6 +23,7 @@ impl DispatchProblem {
             pv_avail_kw,
             loss_kw: Vec::new(),
             q_feeder_kvar: Vec::new(),
+            loss_slope: Vec::new(),
             bess,
             rating: RatingModel::Cone,
             puf_max: None,
@@ -79,9 +80,50 @@ impl DispatchProblem {
         self.dt_s / 3600.0
     }
 
-    /// Losses of interval t, phase k, kW.
+    /// Losses of interval t, phase k, kW (at the point they were taken at).
     pub fn loss(&self, t: usize, k: usize) -> f64 {
         self.loss_kw.get(t).map_or(0.0, |l| l[k])
+    }
+
+    /// The loss slope of interval t, if any.
+    pub fn loss_slope_at(&self, t: usize) -> Option<&LossSlope> {
+        self.loss_slope.get(t).and_then(|s| s.as_ref())
+    }
+
+    /// Losses (kW) and feeder reactive power (kvar) of interval t, phase k, at shed
+    /// fractions `x` (per group), curtailment `c_kw` and set point `vset_pu`: the values
+    /// at their point moved along [`DispatchProblem::loss_slope`].
+    pub fn loss_at(
+        &self,
+        t: usize,
+        k: usize,
+        x: &dyn Fn(usize) -> f64,
+        c_kw: f64,
+        vset_pu: f64,
+    ) -> (f64, f64) {
+        let (dp, dq) = self
+            .loss_slope_at(t)
+            .map_or((0.0, 0.0), |s| s.delta(k, x, c_kw, vset_pu));
+        (self.loss(t, k) + dp, self.q_feeder(t, k) + dq)
+    }
+
+    /// [`DispatchProblem::loss_at`] at a plan's decisions: shed fractions per group and
+    /// interval, the interval's curtailment, and the set points per interval (empty, or
+    /// none for `t`: the slope's own point).
+    pub fn loss_at_plan(
+        &self,
+        t: usize,
+        k: usize,
+        shed: &[Vec<f64>],
+        c_kw: f64,
+        vset_pu: &[f64],
+    ) -> (f64, f64) {
+        let v = vset_pu
+            .get(t)
+            .copied()
+            .or_else(|| self.loss_slope_at(t).map(|s| s.vset0_pu))
+            .unwrap_or(0.0);
+        self.loss_at(t, k, &|g| shed[g][t], c_kw, v)
     }
 
     /// The PUF limit of interval t (`puf_max` times its `puf_scale`), if any.
@@ -169,6 +211,39 @@ impl DispatchProblem {
                         "needs one finite sensitivity and one point per group and lo_pu < hi_pu",
                     ));
                 }
+            }
+        }
+        if !self.loss_slope.is_empty() && self.loss_slope.len() != self.intervals() {
+            return Err(invalid(
+                "loss_slope",
+                format!(
+                    "has {} intervals, the problem {}",
+                    self.loss_slope.len(),
+                    self.intervals()
+                ),
+            ));
+        }
+        for (t, sl) in self.loss_slope.iter().enumerate() {
+            let Some(sl) = sl else { continue };
+            let n = self.groups.len();
+            let ok = sl.x0.len() == n
+                && sl.dp_shed_kw.len() == n
+                && sl.dq_shed_kvar.len() == n
+                && [sl.c0_kw, sl.vset0_pu]
+                    .iter()
+                    .chain(&sl.x0)
+                    .chain(sl.dp_shed_kw.iter().flatten())
+                    .chain(sl.dq_shed_kvar.iter().flatten())
+                    .chain(&sl.dp_curtail)
+                    .chain(&sl.dq_curtail)
+                    .chain(&sl.dp_vset_kw)
+                    .chain(&sl.dq_vset_kvar)
+                    .all(|v| v.is_finite());
+            if !ok {
+                return Err(invalid(
+                    format!("loss_slope[{t}]"),
+                    format!("needs finite slopes and one point and slope per group ({n})"),
+                ));
             }
         }
         if let Some(v) = self.vset {

@@ -430,3 +430,55 @@ fn quadratic_ramp_and_initial_power_are_accepted() {
     assert_eq!(plan.status, PlanStatus::Optimal);
     assert!((plan.soc_pct[t] - 50.0).abs() < 1e-6 * 100.0);
 }
+
+/// Losses that move with the decisions (`DispatchProblem::loss_slope`): a phase rating
+/// of S/3 = 666.7 kVA against 900 kW a phase of demand and 30 kW of losses that fall by
+/// 20 kW when the whole group is shed. The rating binds at `900 (1 - x) + 30 - 20 x =
+/// 666.7`, so `x = 263.3 / 920 = 0.28623` (with constant losses it would be `263.3 /
+/// 900 = 0.29259`); the balance the checker recomputes holds the slope too.
+#[test]
+fn losses_moving_with_the_shedding_set_the_shed_fraction() {
+    let t = 1;
+    let g = flat("g", [900.0; 3], [0.0; 3], 1.0, t);
+    let mut p = DispatchProblem::new(300.0, vec![g], vec![0.0], bess(50.0, TerminalSoc::Free));
+    p.weights = exact_weights();
+    p.loss_kw = vec![[30.0; 3]];
+    let slope = ems::problem::LossSlope {
+        x0: vec![0.0],
+        c0_kw: 0.0,
+        vset0_pu: 1.0,
+        dp_shed_kw: vec![[-20.0; 3]],
+        dq_shed_kvar: vec![[0.0; 3]],
+        dp_curtail: [0.0; 3],
+        dq_curtail: [0.0; 3],
+        dp_vset_kw: [0.0; 3],
+        dq_vset_kvar: [0.0; 3],
+    };
+    let rating = S_KVA / 3.0;
+    let with = |slope: Option<ems::problem::LossSlope>| {
+        let mut p = p.clone();
+        p.loss_slope = vec![slope];
+        checked(&p).shed_fraction[0][0]
+    };
+    let x = with(Some(slope.clone()));
+    let x_const = with(None);
+    let want = (930.0 - rating) / 920.0;
+    let want_const = (930.0 - rating) / 900.0;
+    println!("shed {x:.6} (want {want:.6}); constant losses {x_const:.6} (want {want_const:.6})");
+    assert!((x - want).abs() < 1e-5, "shed {x} want {want}");
+    assert!(
+        (x_const - want_const).abs() < 1e-5,
+        "shed {x_const} want {want_const}"
+    );
+    // A slope of the wrong length is refused, naming the field.
+    let mut bad = p.clone();
+    bad.loss_slope = vec![Some(slope.clone()), None];
+    let e = bad.solve().unwrap_err().to_string();
+    assert!(e.contains("loss_slope"), "{e}");
+    let mut bad = p.clone();
+    let mut s = slope;
+    s.dp_shed_kw[0][1] = f64::NAN;
+    bad.loss_slope = vec![Some(s)];
+    let e = bad.solve().unwrap_err().to_string();
+    assert!(e.contains("loss_slope[0]"), "{e}");
+}

@@ -1462,6 +1462,78 @@ impl PowerFlow {
         x
     }
 
+    /// The first-order change of the solved node voltages for current injections
+    /// `injections` (node index, A), with every load and grid-following inverter
+    /// following its own law: the solution `dV` of
+    ///
+    /// `Y dV = dI - sum_b (J_b - y_b) dV_b + sum_inv J_inv dV`,
+    ///
+    /// with `J` each load branch's (and inverter's) directional derivative of its current
+    /// at the present voltages and `y_b` its admittance stamped in `Y`. It starts from
+    /// [`PowerFlow::linear_response`] (`J = y`) and takes `refinements` fixed-point steps,
+    /// each one solve with the factored `Y` (the same contraction as the power flow's own
+    /// iteration: a constant-power load's `J` differs from its stamped `y` by about
+    /// `2 y`, so one step takes most of the difference). The derivative of a law that is
+    /// not analytic in `V` (constant power: `conj(S/V)`) is taken along `dV` itself by a
+    /// difference of 1e-6 of the branch voltage.
+    pub fn incremental_response(
+        &self,
+        injections: &[(usize, Complex64)],
+        refinements: usize,
+    ) -> Vec<Complex64> {
+        let n = self.nodes.len();
+        let mut base = vec![Complex64::new(0.0, 0.0); n];
+        for &(k, i) in injections {
+            base[k] += i;
+        }
+        let mut dv = base.clone();
+        self.lu.solve_in_place(&mut dv);
+        let zero = Complex64::new(0.0, 0.0);
+        let mult = self.load_mult;
+        for _ in 0..refinements {
+            let mut rhs = base.clone();
+            for b in &self.branches {
+                let at = |k: Option<usize>, x: &[Complex64]| k.map_or(zero, |k| x[k]);
+                let vb = at(b.hi, &self.v) - at(b.lo, &self.v);
+                let d = at(b.hi, &dv) - at(b.lo, &dv);
+                let dn = d.norm();
+                if dn == 0.0 {
+                    continue;
+                }
+                let h = 1e-6 * vb.norm().max(1.0) / dn;
+                let j = (b.current(vb + d * h, mult) - b.current(vb, mult)) / h;
+                let comp = j - b.y_stamped * d;
+                if let Some(k) = b.hi {
+                    rhs[k] -= comp;
+                }
+                if let Some(k) = b.lo {
+                    rhs[k] += comp;
+                }
+            }
+            for inv in &self.inverters {
+                let vn = inv.nodes.map(|k| k.map_or(zero, |k| self.v[k]));
+                let dn = inv.nodes.map(|k| k.map_or(zero, |k| dv[k]));
+                let size: f64 = dn.iter().map(|x| x.norm()).fold(0.0, f64::max);
+                if size == 0.0 {
+                    continue;
+                }
+                let vmag: f64 = vn.iter().map(|x| x.norm()).fold(1.0, f64::max);
+                let h = 1e-6 * vmag / size;
+                let moved = [0, 1, 2].map(|c| vn[c] + dn[c] * h);
+                let i1 = inv.currents(moved);
+                let i0 = inv.currents(vn);
+                for c in 0..3 {
+                    if let Some(k) = inv.nodes[c] {
+                        rhs[k] += (i1[c] - i0[c]) / h;
+                    }
+                }
+            }
+            self.lu.solve_in_place(&mut rhs);
+            dv = rhs;
+        }
+        dv
+    }
+
     /// Stored off-diagonal entries of L (fill-in included).
     pub fn lu_nnz(&self) -> usize {
         self.sym.nnz_l()

@@ -405,3 +405,103 @@ fn calibration_curve_crossings_per_basis() {
     let m = calibration_limit(&yyg, 60.0, 0.03, Basis::Meter).unwrap();
     assert!((l - m).abs() < 1e-9, "Y-Yg load {l} vs meter {m}");
 }
+
+/// The first-order response of the islanded feeder with every load on its own law
+/// (`PowerFlow::incremental_response`) against a second method, the nonlinear power
+/// flow solved again after a small change of one load: within 0.5 % of the change on every
+/// node once the fixed point has converged. The constant-admittance response
+/// (`linear_response`, no refinement) is off by several times that, which is the error
+/// the refinement removes.
+#[test]
+fn incremental_response_matches_the_power_flow() {
+    let net = islanded_ieee123();
+    let s = spec(VectorGroup::YYg, true);
+    let mut case = PlantCase::feeder(&net, &s).unwrap();
+    case.solve_point([0.5, 0.4, 0.3], 0.9).unwrap();
+    let pf = &mut case.pf;
+    // The largest load, drawing 5 % more.
+    let (i, p, q) = pf
+        .network()
+        .loads
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.enabled && l.p_w > 0.0)
+        .map(|(i, l)| (i, l.p_w, l.q_var))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    let v0 = pf.voltages().to_vec();
+    let before = pf.load_node_currents(i);
+    pf.perturb_load_power(i, 1.05 * p, 1.05 * q);
+    let after = pf.load_node_currents(i);
+    // The current the change draws at the present voltages leaves the network there.
+    let inj: Vec<(usize, Complex64)> = before
+        .iter()
+        .zip(&after)
+        .map(|(&(k, a), &(_, b))| (k, a - b))
+        .collect();
+    let predict = |n: usize| pf.incremental_response(&inj, n);
+    let (lin0, lin1, lin8) = (predict(0), predict(1), predict(8));
+    pf.solve().unwrap();
+    let dv: Vec<Complex64> = pf.voltages().iter().zip(&v0).map(|(a, b)| a - b).collect();
+    let size = dv.iter().map(|d| d.norm()).fold(0.0, f64::max);
+    let err = |x: &[Complex64]| {
+        x.iter()
+            .zip(&dv)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max)
+            / size
+    };
+    let (e0, e1, e8) = (err(&lin0), err(&lin1), err(&lin8));
+    println!("largest change {size:.3} V; error of the response: Y only {e0:.3}, 1 step {e1:.4}, 8 steps {e8:.5}");
+    assert!(size > 0.2, "the test change is too small: {size} V");
+    // Second order in a 5 % step; bound 0.5 %.
+    assert!(e8 < 0.005, "converged response off by {e8} of the change");
+    // One step takes most of the constant-admittance error away.
+    assert!(e1 < 0.2 * e0, "one step {e1} against Y only {e0}");
+    assert!(
+        e0 > 0.01,
+        "the constant-admittance response is already exact: {e0}"
+    );
+}
+
+/// The sequence model by the incremental response (no new power-flow solutions) against
+/// the central differences of the power flow (`sequence_model_at`): the same operating
+/// point and a Jacobian within 1 % of its largest entry.
+#[test]
+fn sequence_model_methods_agree() {
+    let net = islanded_ieee123();
+    for (group, gt) in [
+        (VectorGroup::YYg, false),
+        (VectorGroup::YYg, true),
+        (VectorGroup::DeltaYg, false),
+    ] {
+        let s = spec(group, gt);
+        let mut case = PlantCase::feeder(&net, &s).unwrap();
+        case.solve_point([0.6, 0.45, 0.35], 0.9).unwrap();
+        let probes = case.pcc_loads;
+        let handles = case.handles.clone();
+        let inc = sequence_model_incremental(&case.pf, &handles, probes).unwrap();
+        let fd = sequence_model_at(&mut case.pf, &handles, probes).unwrap();
+        let big = fd
+            .jacobian
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, x| m.max(x.abs()));
+        let diff = (0..4)
+            .flat_map(|i| (0..6).map(move |j| (i, j)))
+            .map(|(i, j)| (inc.jacobian[i][j] - fd.jacobian[i][j]).abs())
+            .fold(0.0, f64::max);
+        let point = (0..2)
+            .map(|c| {
+                (inc.v2_pu[c] - fd.v2_pu[c])
+                    .abs()
+                    .max((inc.v0_pu[c] - fd.v0_pu[c]).abs())
+            })
+            .fold(0.0, f64::max);
+        // (The central differences solve the point again, to the solver's tolerance.)
+        println!("{group:?} gt {gt}: largest entry {big:.4}, largest difference {diff:.2e}, point {point:.1e} pu");
+        assert!(big > 1e-3, "no sensitivity: {big}");
+        assert!(diff < 0.01 * big, "Jacobians differ by {diff} of {big}");
+        assert!(point < 1e-6, "operating points differ by {point} pu");
+    }
+}
