@@ -338,12 +338,9 @@ pub(super) fn build(
                     };
                     c_coef -= dc;
                     rhs -= dc * sl.c0_kw / pb;
-                    match vset0 {
-                        Some(v0) => {
-                            entries.push((v0 + t, -dv));
-                            rhs -= dv * sl.vset0_pu;
-                        }
-                        None => {}
+                    if let Some(v0) = vset0 {
+                        entries.push((v0 + t, -dv));
+                        rhs -= dv * sl.vset0_pu;
                     }
                 }
                 for (gi, g) in pr.groups.iter().enumerate() {
