@@ -141,7 +141,12 @@ fn replay_equals_run_through_a_kill_and_a_restart() {
         .spawn()
         .unwrap();
     let t0 = Instant::now();
-    while lines(&journal).len() < 2 {
+    // Complete lines only: a line is journaled whole once its newline is written (the
+    // file can be read between the service's writes of one line).
+    let complete = |p: &Path| {
+        std::fs::read_to_string(p).map_or(0, |t| t.bytes().filter(|&b| b == b'\n').count())
+    };
+    while complete(&journal) < 2 {
         assert!(t0.elapsed() < Duration::from_secs(20), "nothing journaled");
         std::thread::sleep(Duration::from_millis(10));
     }
