@@ -1056,10 +1056,9 @@ impl VoltagePlan {
         })
     }
 
-    /// At the plant's present solution of an interval planned with `old` rows at
+    /// At the plant's linearisation `lin` of an interval planned with `old` rows at
     /// decision (`x`, `c_kw`, `vset_pu`): records the fit in `fit` and returns the new
     /// rows (every node near or beyond a limit, and every node already constrained).
-    #[allow(clippy::too_many_arguments)]
     pub fn relinearise(
         &self,
         lin: &crate::voltage::Linearised,

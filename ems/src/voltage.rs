@@ -51,9 +51,8 @@ pub struct Linearised {
     pub d_curtail: Vec<f64>,
     /// Per node: d|V| / d(BESS set point pu), pu per pu.
     pub d_vset: Vec<f64>,
-    /// The BESS's power per phase at its meter at this point (P + jQ), VA.
-    pub s_meter: [Complex64; 3],
-    /// Per group: its change per unit shed fraction, VA.
+    /// Per group: the BESS's power per phase at its meter (P + jQ), its change per unit
+    /// shed fraction, VA.
     pub ds_shed: Vec<[Complex64; 3]>,
     /// Its change per kW of PV curtailed, VA per kW.
     pub ds_curtail: [Complex64; 3],
@@ -194,16 +193,12 @@ pub fn linearise(
     let v_set0 = plant.v_setpoint0_pu;
     let d_vset = per_scale.iter().map(|d| d / v_set0).collect();
     let ds_vset = meter(&dv).map(|d| d / v_set0);
-    let s_meter = plant::bess::measure(pf, &plant.handles)
-        .map(|st| [0, 1, 2].map(|k| Complex64::new(st.p_w[k], st.q_var[k])))
-        .unwrap_or([zero; 3]);
     Linearised {
         nodes: nodes.to_vec(),
         v_pu,
         d_shed,
         d_curtail,
         d_vset,
-        s_meter,
         ds_shed,
         ds_curtail,
         ds_vset,
@@ -219,15 +214,18 @@ pub const ROWS_PER_SIDE: usize = 4;
 /// Most rows per interval and side when the nodes are beyond the limit.
 pub const BEYOND_ROWS_PER_SIDE: usize = 12;
 
-/// Two rows whose sensitivities have a cosine above this are one constraint (the one
-/// nearer its limit is kept).
+/// A node's row is implied by a taken one's when their sensitivities have a cosine above
+/// this and the move that brings the taken node to its limit brings this one to its own
+/// (`rows`); a node beyond its limit always has its own row.
 const PARALLEL_COS: f64 = 0.995;
 
 /// Rows for an operating point with shed fractions `x0`, curtailment `c0_kw` and set
 /// point `vset0_pu` (nominal `vset_nominal_pu`): on each side, the nodes within the
-/// screen of the limit or beyond it, nearest first, without near-parallel repeats, at
-/// most [`ROWS_PER_SIDE`]; when any node is near a limit or the set point is off its
-/// nominal, the lowest and the highest nodes too (the set point moves every node); and
+/// screen of the limit or beyond it, nearest first, without rows another implies
+/// ([`PARALLEL_COS`]), at most [`ROWS_PER_SIDE`] (nodes beyond the limit, each with a row
+/// of its own, up to [`BEYOND_ROWS_PER_SIDE`]); when any node is near a limit or the set
+/// point is off its nominal, the lowest and the highest node of each phase too (the set
+/// point moves every node, shedding with the taps held moves the phases apart); and
 /// the nodes named in `keep` that are still within twice the screen. Each row holds the
 /// limit (or limits) its node was picked for.
 #[allow(clippy::too_many_arguments)]

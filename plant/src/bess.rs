@@ -612,11 +612,7 @@ pub fn meter_power_response(
     h: &BessHandles,
     dv: &[Complex64],
 ) -> Result<[Complex64; 3], BessError> {
-    let e = pf
-        .elements()
-        .iter()
-        .find(|e| e.name == h.meter_line)
-        .ok_or_else(|| BessError::NotInSolution(h.meter_line.clone()))?;
+    let e = meter_element(pf, h)?;
     let zero = Complex64::new(0.0, 0.0);
     let i = pf.element_currents(e);
     let dv_e: Vec<Complex64> = e.nodes.iter().map(|k| k.map_or(zero, |k| dv[k])).collect();
@@ -629,13 +625,20 @@ pub fn meter_power_response(
     }))
 }
 
-/// Measures the BESS at the PCC.
-pub fn measure(pf: &PowerFlow, h: &BessHandles) -> Result<PccState, BessError> {
-    let e = pf
-        .elements()
+/// The metering element in the compiled circuit: its conductors 3..5 are the PCC side.
+pub fn meter_element<'a>(
+    pf: &'a PowerFlow,
+    h: &BessHandles,
+) -> Result<&'a crate::phasor::CompiledElement, BessError> {
+    pf.elements()
         .iter()
         .find(|e| e.name == h.meter_line)
-        .ok_or_else(|| BessError::NotInSolution(h.meter_line.clone()))?;
+        .ok_or_else(|| BessError::NotInSolution(h.meter_line.clone()))
+}
+
+/// Measures the BESS at the PCC.
+pub fn measure(pf: &PowerFlow, h: &BessHandles) -> Result<PccState, BessError> {
+    let e = meter_element(pf, h)?;
     let i = pf.element_currents(e);
     let v = pf.voltages();
     let node = |c: usize| e.nodes[c].map_or(Complex64::new(0.0, 0.0), |k| v[k]);

@@ -1152,11 +1152,7 @@ pub fn sequence_model_incremental(
     let base = bess::measure(pf, handles)?;
     let vbase = base.v_seq.positive.norm() / base.v1_pu;
     let sph = handles.rating_va / 3.0;
-    let e = pf
-        .elements()
-        .iter()
-        .find(|e| e.name == handles.meter_line)
-        .ok_or_else(|| bess::BessError::NotInSolution(handles.meter_line.clone()))?;
+    let e = bess::meter_element(pf, handles)?;
     let zero = Complex64::new(0.0, 0.0);
     let pcc: [Option<usize>; 3] = [e.nodes[3], e.nodes[4], e.nodes[5]];
     let v = pf.voltages();

@@ -456,8 +456,8 @@ fn incremental_response_matches_the_power_flow() {
     assert!(size > 0.2, "the test change is too small: {size} V");
     // Second order in a 5 % step; bound 0.5 %.
     assert!(e8 < 0.005, "converged response off by {e8} of the change");
-    // One step takes most of the constant-admittance error away.
-    assert!(e1 < 0.2 * e0, "one step {e1} against Y only {e0}");
+    // One step takes most of the constant-admittance error away (measured 1/20).
+    assert!(e1 < 0.1 * e0, "one step {e1} against Y only {e0}");
     assert!(
         e0 > 0.01,
         "the constant-admittance response is already exact: {e0}"
@@ -466,7 +466,7 @@ fn incremental_response_matches_the_power_flow() {
 
 /// The sequence model by the incremental response (no new power-flow solutions) against
 /// the central differences of the power flow (`sequence_model_at`): the same operating
-/// point and a Jacobian within 1 % of its largest entry.
+/// point and a Jacobian within 1e-3 of its largest entry (measured 5.7e-4 at most).
 #[test]
 fn sequence_model_methods_agree() {
     let net = islanded_ieee123();
@@ -501,7 +501,7 @@ fn sequence_model_methods_agree() {
         // (The central differences solve the point again, to the solver's tolerance.)
         println!("{group:?} gt {gt}: largest entry {big:.4}, largest difference {diff:.2e}, point {point:.1e} pu");
         assert!(big > 1e-3, "no sensitivity: {big}");
-        assert!(diff < 0.01 * big, "Jacobians differ by {diff} of {big}");
+        assert!(diff < 1e-3 * big, "Jacobians differ by {diff} of {big}");
         assert!(point < 1e-6, "operating points differ by {point} pu");
     }
 }
