@@ -116,16 +116,15 @@ pub fn linearise(
     let meter = |dv: &[Complex64]| -> [Complex64; 3] {
         plant::bess::meter_power_response(pf, &plant.handles, dv).unwrap_or([zero; 3])
     };
-    let response = |inj: &[(usize, Complex64)]| pf.incremental_response(inj, RESPONSE_REFINEMENTS);
     let info = pf.nodes();
+    let v_abs: Vec<f64> = nodes.iter().map(|&(k, _)| v[k].norm_sqr().sqrt()).collect();
     let mag = |dv: &[Complex64]| -> Vec<f64> {
         nodes
             .iter()
-            .map(|&(k, _)| {
-                let vk = v[k];
-                let m = vk.norm();
+            .zip(&v_abs)
+            .map(|(&(k, _), &m)| {
                 if m > 0.0 {
-                    (vk.conj() * dv[k]).re / m / info[k].vbase_v
+                    (v[k].conj() * dv[k]).re / m / info[k].vbase_v
                 } else {
                     0.0
                 }
@@ -134,60 +133,69 @@ pub fn linearise(
     };
     let v_pu: Vec<f64> = nodes
         .iter()
-        .map(|&(k, _)| v[k].norm() / info[k].vbase_v)
+        .zip(&v_abs)
+        .map(|(&(k, _), &m)| m / info[k].vbase_v)
         .collect();
-    // Groups: removing the whole group injects back the currents its loads draw.
+    // PV: 1 kW less of balanced positive-sequence current at the PCC.
+    let curtail_inj: Option<Vec<(usize, Complex64)>> = plant.handles.pv.and_then(|_| {
+        let pcc = &plant.handles.pcc_bus;
+        let idx: Vec<Option<usize>> = (1..=3).map(|p| pf.node_index(pcc, p)).collect();
+        let vp: Vec<Complex64> = idx.iter().map(|k| k.map_or(zero, |k| v[k])).collect();
+        let a = plant::sequence::A;
+        let v1 = (vp[0] + a * vp[1] + a * a * vp[2]) / 3.0;
+        (v1.norm_sqr() > 0.0).then(|| {
+            let i1 = (Complex64::new(1e3, 0.0) / (v1 * 3.0)).conj();
+            let cur = [i1, a * a * i1, a * i1];
+            idx.iter()
+                .zip(cur)
+                .filter_map(|(k, c)| k.map(|k| (k, -c)))
+                .collect()
+        })
+    });
+    // BESS set point: its Norton currents per unit of its EMF scale.
+    let vs = plant.handles.vsource;
+    let scale = pf.source_scale(vs).max(1e-6);
+    let vset_inj: Vec<(usize, Complex64)> = pf
+        .source_injection(vs)
+        .into_iter()
+        .map(|(k, i)| (k, i / scale))
+        .collect();
+    // Every direction's response in one batch: the groups (removing a whole group
+    // injects back the currents its loads draw; an empty group moves nothing), then the
+    // curtailment, then the set point.
+    let mut sets: Vec<&[(usize, Complex64)]> = group_inj
+        .iter()
+        .filter(|inj| !inj.is_empty())
+        .map(|inj| &inj[..])
+        .collect();
+    if let Some(inj) = &curtail_inj {
+        sets.push(inj);
+    }
+    sets.push(&vset_inj);
+    let mut responses = pf
+        .incremental_responses(&sets, RESPONSE_REFINEMENTS)
+        .into_iter();
     let mut d_shed = vec![Vec::with_capacity(plant.members.len()); nodes.len()];
     let mut ds_shed = Vec::with_capacity(group_inj.len());
     for inj in &group_inj {
         let dv = if inj.is_empty() {
             vec![zero; v.len()]
         } else {
-            response(inj)
+            responses.next().expect("one response per set")
         };
         for (n, d) in mag(&dv).into_iter().enumerate() {
             d_shed[n].push(d);
         }
         ds_shed.push(meter(&dv));
     }
-    // PV: 1 kW less of balanced positive-sequence current at the PCC.
-    let mut ds_curtail = [zero; 3];
-    let d_curtail = match plant.handles.pv {
+    let (d_curtail, ds_curtail) = match curtail_inj {
         Some(_) => {
-            let pcc = &plant.handles.pcc_bus;
-            let idx: Vec<Option<usize>> = (1..=3).map(|p| pf.node_index(pcc, p)).collect();
-            let vp: Vec<Complex64> = idx
-                .iter()
-                .map(|k| k.map_or(Complex64::new(0.0, 0.0), |k| v[k]))
-                .collect();
-            let a = plant::sequence::A;
-            let v1 = (vp[0] + a * vp[1] + a * a * vp[2]) / 3.0;
-            if v1.norm() > 0.0 {
-                let i1 = (Complex64::new(1e3, 0.0) / (v1 * 3.0)).conj();
-                let cur = [i1, a * a * i1, a * i1];
-                let inj: Vec<(usize, Complex64)> = idx
-                    .iter()
-                    .zip(cur)
-                    .filter_map(|(k, c)| k.map(|k| (k, -c)))
-                    .collect();
-                let dv = response(&inj);
-                ds_curtail = meter(&dv);
-                mag(&dv)
-            } else {
-                vec![0.0; nodes.len()]
-            }
+            let dv = responses.next().expect("one response per set");
+            (mag(&dv), meter(&dv))
         }
-        None => vec![0.0; nodes.len()],
+        None => (vec![0.0; nodes.len()], [zero; 3]),
     };
-    // BESS set point: its Norton currents per unit of its EMF scale.
-    let vs = plant.handles.vsource;
-    let scale = pf.source_scale(vs).max(1e-6);
-    let inj: Vec<(usize, Complex64)> = pf
-        .source_injection(vs)
-        .into_iter()
-        .map(|(k, i)| (k, i / scale))
-        .collect();
-    let dv = response(&inj);
+    let dv = responses.next().expect("one response per set");
     let per_scale = mag(&dv);
     // The set point in pu of the inverter base: scale = v_set / v_set0.
     let v_set0 = plant.v_setpoint0_pu;

@@ -530,6 +530,56 @@ impl<T: Scalar> Lu<T> {
         }
     }
 
+    /// Solves `A X = B` for `k` right-hand sides at once, in place: `x` holds them
+    /// interleaved, entry `i` of right-hand side `r` at `x[i k + r]` (`x.len() >= n k`).
+    /// Each factor entry is read once for all `k` (the substitutions of
+    /// [`Lu::solve_with_work`] are memory-bound); each right-hand side sees the same
+    /// operations in the same order as a solve of its own, so the results are identical
+    /// to `k` separate solves.
+    pub fn solve_many(&self, x: &mut [T], k: usize) {
+        let sym = &*self.sym;
+        let n = sym.n;
+        assert!(x.len() >= n * k, "vectors shorter than the order");
+        if k == 0 {
+            return;
+        }
+        let mut work = vec![T::zero(); n * k];
+        let perm = &sym.perm[..n];
+        let ptr = &sym.ptr[..n + 1];
+        let lptr = &self.lrow_ptr[..n + 1];
+        // Forward: row i of L, gathered from the rows already solved (all < i).
+        for i in 0..n {
+            let (done, rest) = work.split_at_mut(i * k);
+            let a = &mut rest[..k];
+            a.copy_from_slice(&x[perm[i] * k..perm[i] * k + k]);
+            let (lo, hi) = (lptr[i], lptr[i + 1]);
+            for (&j, &l) in self.lrow_col[lo..hi].iter().zip(&self.lrow_val[lo..hi]) {
+                let src = &done[j as usize * k..j as usize * k + k];
+                for (ar, &s) in a.iter_mut().zip(src) {
+                    *ar -= l * s;
+                }
+            }
+        }
+        // Backward: row i of U, from the rows already solved (all > i), written back
+        // through the permutation.
+        for i in (0..n).rev() {
+            let (head, later) = work.split_at_mut((i + 1) * k);
+            let a = &mut head[i * k..];
+            let (lo, hi) = (ptr[i], ptr[i + 1]);
+            for (&j, &u) in sym.idx[lo..hi].iter().zip(&self.urow[lo..hi]) {
+                let at = (j as usize - i - 1) * k;
+                for (ar, &s) in a.iter_mut().zip(&later[at..at + k]) {
+                    *ar -= u * s;
+                }
+            }
+            let d = self.inv_diag[i];
+            for ar in a.iter_mut() {
+                *ar = *ar * d;
+            }
+            x[perm[i] * k..perm[i] * k + k].copy_from_slice(a);
+        }
+    }
+
     /// The symbolic structure.
     pub fn symbolic(&self) -> &Arc<Symbolic> {
         &self.sym
@@ -593,6 +643,35 @@ mod tests {
         let r = a.mul_vec(&x);
         let res: f64 = (0..n).map(|i| (r[i] - b[i]).norm()).fold(0.0, f64::max);
         assert!(res < 1e-10, "residual {res:e}");
+        // Several right-hand sides at once (b, 2b + j, and a third random one): each
+        // the same, to the bit, as its own solve, so also the dense solution's.
+        let k = 3;
+        let rhs: Vec<Vec<Complex64>> = vec![
+            b.clone(),
+            b.iter()
+                .map(|&v| v * 2.0 + Complex64::new(0.0, 1.0))
+                .collect(),
+            (0..n)
+                .map(|_| Complex64::new(lcg(&mut seed) - 0.5, lcg(&mut seed)))
+                .collect(),
+        ];
+        let mut many = vec![Complex64::new(0.0, 0.0); n * k];
+        for (r, v) in rhs.iter().enumerate() {
+            for i in 0..n {
+                many[i * k + r] = v[i];
+            }
+        }
+        lu.solve_many(&mut many, k);
+        for (r, v) in rhs.iter().enumerate() {
+            let mut one = v.clone();
+            lu.solve_in_place(&mut one);
+            for i in 0..n {
+                assert_eq!(many[i * k + r], one[i], "right-hand side {r}, entry {i}");
+            }
+        }
+        for i in 0..n {
+            assert_eq!(many[i * k], x[i]);
+        }
     }
 
     /// Refactoring with new values on the same pattern gives the new solution.

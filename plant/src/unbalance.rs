@@ -1140,9 +1140,10 @@ pub const SEQUENCE_REFINEMENTS: usize = 3;
 /// a PCC phase node, `dI = conj(dS / V_k)`) goes through
 /// [`PowerFlow::incremental_response`] (every load on its own voltage law), the BESS's
 /// power change is [`bess::meter_power_response`] of the voltage change and the change
-/// of (V2, V0) its Fortescue transform at the PCC. Six directions of
-/// `1 + SEQUENCE_REFINEMENTS` solves with the factored `Y` each, against the fourteen
-/// power-flow solutions of the central differences. `pf` must hold a converged
+/// of (V2, V0) its Fortescue transform at the PCC. Six directions
+/// ([`PowerFlow::incremental_responses`], one batch) of `1 + SEQUENCE_REFINEMENTS` solves
+/// with the factored `Y` each, against the fourteen power-flow solutions of the central
+/// differences. `pf` must hold a converged
 /// solution.
 pub fn sequence_model_incremental(
     pf: &PowerFlow,
@@ -1156,8 +1157,8 @@ pub fn sequence_model_incremental(
     let zero = Complex64::new(0.0, 0.0);
     let pcc: [Option<usize>; 3] = [e.nodes[3], e.nodes[4], e.nodes[5]];
     let v = pf.voltages();
-    let mut dx = [[0.0; 6]; 6];
-    let mut dy = [[0.0; 6]; 4];
+    // The six probe directions' injections, then their responses in one batch.
+    let mut sets: Vec<Vec<(usize, Complex64)>> = Vec::with_capacity(6);
     for j in 0..6 {
         let (k, is_q) = (j % 3, j >= 3);
         // The probe's own nodes (its phase node, and its neutral if it has one).
@@ -1186,8 +1187,14 @@ pub fn sequence_model_incremental(
         if let Some(n) = lo {
             inj.push((n, di));
         }
-        let dv = pf.incremental_response(&inj, SEQUENCE_REFINEMENTS);
-        let s = bess::meter_power_response(pf, handles, &dv)?;
+        sets.push(inj);
+    }
+    let set_refs: Vec<&[(usize, Complex64)]> = sets.iter().map(|s| &s[..]).collect();
+    let responses = pf.incremental_responses(&set_refs, SEQUENCE_REFINEMENTS);
+    let mut dx = [[0.0; 6]; 6];
+    let mut dy = [[0.0; 6]; 4];
+    for (j, dv) in responses.iter().enumerate() {
+        let s = bess::meter_power_response(pf, handles, dv)?;
         let x = [
             s[0].re / sph,
             s[1].re / sph,

@@ -1476,62 +1476,114 @@ impl PowerFlow {
     /// `2 y`, so one step takes most of the difference). The derivative of a law that is
     /// not analytic in `V` (constant power: `conj(S/V)`) is taken along `dV` itself by a
     /// difference of 1e-6 of the branch voltage.
+    ///
+    /// One set of injections: [`PowerFlow::incremental_responses`] with one.
     pub fn incremental_response(
         &self,
         injections: &[(usize, Complex64)],
         refinements: usize,
     ) -> Vec<Complex64> {
+        self.incremental_responses(&[injections], refinements)
+            .pop()
+            .unwrap_or_default()
+    }
+
+    /// [`PowerFlow::incremental_response`] of several sets of injections at once (one
+    /// `dV` per set, in order): the loads' present currents are evaluated once for all
+    /// of them, and each substitution reads the factors once for all
+    /// ([`crate::sparse::Lu::solve_many`]). Each set's `dV` is the one it has alone.
+    pub fn incremental_responses(
+        &self,
+        sets: &[&[(usize, Complex64)]],
+        refinements: usize,
+    ) -> Vec<Vec<Complex64>> {
         let n = self.nodes.len();
-        let mut base = vec![Complex64::new(0.0, 0.0); n];
-        for &(k, i) in injections {
-            base[k] += i;
+        let k = sets.len();
+        let zero = Complex64::new(0.0, 0.0);
+        // Node-major, the sets interleaved: node i of set r at [i k + r].
+        let mut base = vec![zero; n * k];
+        for (r, inj) in sets.iter().enumerate() {
+            for &(i, c) in inj.iter() {
+                base[i * k + r] += c;
+            }
         }
         let mut dv = base.clone();
-        self.lu.solve_in_place(&mut dv);
-        let zero = Complex64::new(0.0, 0.0);
+        self.lu.solve_many(&mut dv, k);
         let mult = self.load_mult;
+        let at = |i: Option<usize>, x: &[Complex64]| i.map_or(zero, |i| x[i]);
+        let at_r = |i: Option<usize>, x: &[Complex64], r: usize| i.map_or(zero, |i| x[i * k + r]);
+        // Each load branch's voltage, the step scale of its difference and its current
+        // at the present solution; each inverter's likewise.
+        let loads: Vec<(Complex64, f64, Complex64)> = if refinements > 0 {
+            self.branches
+                .iter()
+                .map(|b| {
+                    let vb = at(b.hi, &self.v) - at(b.lo, &self.v);
+                    (
+                        vb,
+                        1e-6 * vb.norm_sqr().sqrt().max(1.0),
+                        b.current(vb, mult),
+                    )
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let invs: Vec<([Complex64; 3], f64, [Complex64; 3])> = if refinements > 0 {
+            self.inverters
+                .iter()
+                .map(|inv| {
+                    let vn = inv.nodes.map(|i| at(i, &self.v));
+                    let vmag = vn.iter().map(|x| x.norm_sqr().sqrt()).fold(1.0, f64::max);
+                    (vn, 1e-6 * vmag, inv.currents(vn))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         for _ in 0..refinements {
             let mut rhs = base.clone();
-            for b in &self.branches {
-                let at = |k: Option<usize>, x: &[Complex64]| k.map_or(zero, |k| x[k]);
-                let vb = at(b.hi, &self.v) - at(b.lo, &self.v);
-                let d = at(b.hi, &dv) - at(b.lo, &dv);
-                let dn = d.norm();
-                if dn == 0.0 {
-                    continue;
-                }
-                let h = 1e-6 * vb.norm().max(1.0) / dn;
-                let j = (b.current(vb + d * h, mult) - b.current(vb, mult)) / h;
-                let comp = j - b.y_stamped * d;
-                if let Some(k) = b.hi {
-                    rhs[k] -= comp;
-                }
-                if let Some(k) = b.lo {
-                    rhs[k] += comp;
-                }
-            }
-            for inv in &self.inverters {
-                let vn = inv.nodes.map(|k| k.map_or(zero, |k| self.v[k]));
-                let dn = inv.nodes.map(|k| k.map_or(zero, |k| dv[k]));
-                let size: f64 = dn.iter().map(|x| x.norm()).fold(0.0, f64::max);
-                if size == 0.0 {
-                    continue;
-                }
-                let vmag: f64 = vn.iter().map(|x| x.norm()).fold(1.0, f64::max);
-                let h = 1e-6 * vmag / size;
-                let moved = [0, 1, 2].map(|c| vn[c] + dn[c] * h);
-                let i1 = inv.currents(moved);
-                let i0 = inv.currents(vn);
-                for c in 0..3 {
-                    if let Some(k) = inv.nodes[c] {
-                        rhs[k] += (i1[c] - i0[c]) / h;
+            for (b, &(vb, step, i0)) in self.branches.iter().zip(&loads) {
+                for r in 0..k {
+                    let d = at_r(b.hi, &dv, r) - at_r(b.lo, &dv, r);
+                    let dn = d.norm_sqr().sqrt();
+                    if dn == 0.0 {
+                        continue;
+                    }
+                    let h = step / dn;
+                    let j = (b.current(vb + d * h, mult) - i0) / h;
+                    let comp = j - b.y_stamped * d;
+                    if let Some(i) = b.hi {
+                        rhs[i * k + r] -= comp;
+                    }
+                    if let Some(i) = b.lo {
+                        rhs[i * k + r] += comp;
                     }
                 }
             }
-            self.lu.solve_in_place(&mut rhs);
+            for (inv, (vn, step, i0)) in self.inverters.iter().zip(&invs) {
+                for r in 0..k {
+                    let dn = inv.nodes.map(|i| at_r(i, &dv, r));
+                    let size: f64 = dn.iter().map(|x| x.norm_sqr().sqrt()).fold(0.0, f64::max);
+                    if size == 0.0 {
+                        continue;
+                    }
+                    let h = step / size;
+                    let moved = [0, 1, 2].map(|c| vn[c] + dn[c] * h);
+                    let i1 = inv.currents(moved);
+                    for c in 0..3 {
+                        if let Some(i) = inv.nodes[c] {
+                            rhs[i * k + r] += (i1[c] - i0[c]) / h;
+                        }
+                    }
+                }
+            }
+            self.lu.solve_many(&mut rhs, k);
             dv = rhs;
         }
-        dv
+        (0..k)
+            .map(|r| (0..n).map(|i| dv[i * k + r]).collect())
+            .collect()
     }
 
     /// Stored off-diagonal entries of L (fill-in included).

@@ -411,7 +411,8 @@ fn calibration_curve_crossings_per_basis() {
 /// flow solved again after a small change of one load: within 0.5 % of the change on every
 /// node once the fixed point has converged. The constant-admittance response
 /// (`linear_response`, no refinement) is off by several times that, which is the error
-/// the refinement removes.
+/// the refinement removes. In a batch (`incremental_responses`) each response is the one
+/// it has alone.
 #[test]
 fn incremental_response_matches_the_power_flow() {
     let net = islanded_ieee123();
@@ -441,6 +442,18 @@ fn incremental_response_matches_the_power_flow() {
         .collect();
     let predict = |n: usize| pf.incremental_response(&inj, n);
     let (lin0, lin1, lin8) = (predict(0), predict(1), predict(8));
+    // In a batch with two other sets (twice this one, and its opposite at another node),
+    // each response is the one it has alone, to the bit.
+    let twice: Vec<(usize, Complex64)> = inj.iter().map(|&(k, c)| (k, c * 2.0)).collect();
+    let other: Vec<(usize, Complex64)> =
+        inj.iter().map(|&(k, c)| ((k + 7) % v0.len(), -c)).collect();
+    for n in [0, 1, 3] {
+        let batch = pf.incremental_responses(&[&twice, &inj, &other], n);
+        assert_eq!(batch.len(), 3);
+        assert_eq!(batch[0], pf.incremental_response(&twice, n), "{n} steps");
+        assert_eq!(batch[1], pf.incremental_response(&inj, n), "{n} steps");
+        assert_eq!(batch[2], pf.incremental_response(&other, n), "{n} steps");
+    }
     pf.solve().unwrap();
     let dv: Vec<Complex64> = pf.voltages().iter().zip(&v0).map(|(a, b)| a - b).collect();
     let size = dv.iter().map(|d| d.norm()).fold(0.0, f64::max);
