@@ -18,7 +18,14 @@
 //!    own reactive balance `Q_feeder,k = Q_bess,k - served Q_k` (capacitors, line charging,
 //!    voltage-dependent loads) are fed back into the problem, which is solved again, until
 //!    the plan's BESS P and Q agree with the plant's within 0.5 % of the per-phase rating
-//!    (or `ems.coupling_passes` is reached).
+//!    (or `ems.coupling_passes` is reached). Each pass also hands the problem the first-order
+//!    slopes of those losses and vars in every decision at the plant's point
+//!    (`DispatchProblem::loss_slope`, from the plant's sensitivities), and a proximal term
+//!    about that point ([`PROXIMAL_WEIGHT`]), so that the passes converge as Newton's
+//!    method does and do not swap between equally valued groups. The passes before the
+//!    plan is near the plant are solved to a looser tolerance ([`FAR_TOL`]); the block
+//!    groups are rounded once it is near ([`NEAR`]), and the rounded plan is the one the
+//!    plant confirms. `plan.json` lists every pass (`plant_coupling.per_pass`).
 //! 4. With `ems.voltage_in_plan` (the default) the node voltages near a limit enter as
 //!    rows linearised at each interval's plant solution ([`VoltagePlan`]), with the BESS
 //!    set point a decision, and the passes go on until the plant agrees within
@@ -133,6 +140,8 @@ pub struct DayAhead {
     pub limit: LimitModel,
     /// Plant-coupling passes made.
     pub passes: usize,
+    /// Each pass: what was solved, how far the plant put it, how long it took.
+    pub pass_log: Vec<PassLog>,
     /// Largest |P_plan - P_plant| over intervals and phases after the last pass, kW.
     pub coupling_error_kw: f64,
     /// Wall time, s.
@@ -146,6 +155,29 @@ pub struct DayAhead {
     /// The VUF the plan holds each interval to, %: the limit times the unbalance factor
     /// `1 / (1 + r_L)` and the interval's tightening from the plant's check.
     pub vuf_plan_pct: Vec<f64>,
+}
+
+/// One plant-coupling pass of the day-ahead plan.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PassLog {
+    /// Its plan has the block groups rounded (a candidate for the last pass).
+    pub rounded: bool,
+    /// clarabel's tolerance on it.
+    pub solver_tol: f64,
+    /// Wall time of its solves (with assembly and the plan's check), s.
+    pub solve_s: f64,
+    /// Its solves, and their interior-point iterations in all.
+    pub solves: usize,
+    pub solver_iterations: u32,
+    /// Wall time of the plant at every interval (and its sensitivities), s.
+    pub plant_s: f64,
+    /// Largest |P_plan - P_plant| and |Q_plan - Q_plant| per phase, kW and kvar.
+    pub p_error_kw: f64,
+    pub q_error_kvar: f64,
+    /// Largest |plan's linear model - plant| and excess beyond a limit of a
+    /// constrained node voltage, pu.
+    pub v_disagreement_pu: f64,
+    pub v_excess_pu: f64,
 }
 
 /// The groups of a scenario on its feeder: the scenario's own, the IEEE 123 default when
@@ -574,8 +606,13 @@ pub fn plan_profiles(
         .coupling_passes
         .max(vplan.as_ref().map_or(0, |_| s.ems.voltage_passes));
     let mut passes = 0;
-    let mut rounding = !pr.has_block_groups() || max_passes <= 1;
+    let blocks = pr.has_block_groups();
+    let mut rounding = !blocks || max_passes <= 1;
     let mut relaxed: Option<problem::Relaxed> = None;
+    // The last relaxed pass's plan, while no rounded pass has used it.
+    let mut last_relaxed: Option<Plan> = None;
+    // The last pass's plant point was far from its plan (or there was none yet).
+    let mut far = true;
     let mut seq_models: Vec<Option<SequenceModel>> = vec![None; n];
     // Per interval, the factor on its unbalance limit that the plant's VUF check asked.
     let mut vuf_scale = vec![1.0; n];
@@ -587,25 +624,46 @@ pub fn plan_profiles(
     let mut v_fit;
     // Each interval's plant solution of the last pass (the next pass starts from it).
     let mut v_last: Vec<Vec<Complex64>> = Vec::with_capacity(n);
+    let mut pass_log = Vec::new();
     loop {
         passes += 1;
-        // Block groups are rounded only once the relaxed plan and the plant agree:
-        // rounding moves the point by a block at most, which the next check confirms.
-        let opts = SolveOptions {
-            tol: if rounding { 1e-8 } else { RELAXED_TOL },
+        let t_solve = Instant::now();
+        // A pass far from the plant only sets the next linearisation point: a looser
+        // tolerance. Block groups are rounded once the plan is near the plant: rounding
+        // moves the point by a block at most, which this pass's check confirms.
+        let opts = |tol: f64| SolveOptions {
+            tol: if far { FAR_TOL } else { tol },
             ..SolveOptions::default()
         };
         plan = match (rounding, relaxed.take()) {
             // The relaxed solve of this same problem, rounded (one re-solve).
-            (true, Some(r)) => pr.round(r, &opts).map_err(Box::new)?,
-            (true, None) => pr.solve_with(&opts).map_err(Box::new)?,
+            (true, Some(r)) => pr.round(r, &opts(1e-8)).map_err(Box::new)?,
+            // Rounded in this pass: at the levels nearest the last relaxed plan (once, in
+            // one solve), else relaxed and rounded.
+            (true, None) if blocks => {
+                let at_levels = match last_relaxed.take() {
+                    Some(r) => pr.solve_at_levels(&r, &opts(1e-8)).map_err(Box::new)?,
+                    None => None,
+                };
+                match at_levels {
+                    Some(p) => p,
+                    None => {
+                        let r = pr.solve_relaxed(&opts(RELAXED_TOL)).map_err(Box::new)?;
+                        pr.round(r, &opts(1e-8)).map_err(Box::new)?
+                    }
+                }
+            }
+            (true, None) => pr.solve_with(&opts(1e-8)).map_err(Box::new)?,
             (false, _) => {
-                let r = pr.solve_relaxed(&opts).map_err(Box::new)?;
+                let r = pr.solve_relaxed(&opts(RELAXED_TOL)).map_err(Box::new)?;
                 let p = r.plan().clone();
                 relaxed = Some(r);
+                last_relaxed = Some(p.clone());
                 p
             }
         };
+        let solve_s = t_solve.elapsed().as_secs_f64();
+        let t_plant = Instant::now();
         // The plant at every interval of the plan. Once the regulators' taps are fixed
         // (node voltages in the plan, after the first pass) the intervals are independent,
         // each started from its own last solution: they run on every core, with the same
@@ -705,10 +763,30 @@ pub fn plan_profiles(
                     (vuf_scale[t] * 0.998 * vuf_plan_pct * vuf_scale[t] / st.vuf_pct).max(0.5);
             }
         }
+        pass_log.push(PassLog {
+            rounded: rounding,
+            solver_tol: if far {
+                FAR_TOL
+            } else if rounding {
+                1e-8
+            } else {
+                RELAXED_TOL
+            },
+            solve_s,
+            solves: plan.solver.statuses.len(),
+            solver_iterations: plan.solver.iterations,
+            plant_s: t_plant.elapsed().as_secs_f64(),
+            p_error_kw: err_kw,
+            q_error_kvar: err_kvar,
+            v_disagreement_pu: v_fit.disagreement_pu,
+            v_excess_pu: v_fit.excess_pu,
+        });
         // Before the block groups are rounded, to half the tolerance: rounding moves the
         // point by a block, and the rounded plan is held to the whole.
-        let coupling_tol = COUPLING_TOL * plant.s_phase_kva * if rounding { 1.0 } else { 0.5 };
-        let converged = err_kw.max(err_kvar) <= coupling_tol && v_fit.confirmed() && vuf_ok;
+        let full_tol = COUPLING_TOL * plant.s_phase_kva;
+        let coupling_tol = full_tol * if rounding { 1.0 } else { 0.5 };
+        let err = err_kw.max(err_kvar);
+        let converged = err <= coupling_tol && v_fit.confirmed() && vuf_ok;
         if rounding && (converged || passes >= max_passes) {
             break;
         }
@@ -717,8 +795,14 @@ pub fn plan_profiles(
             rounding = true;
             continue;
         }
-        // The last pass allowed is a rounded one.
-        rounding |= passes + 1 >= max_passes;
+        far = err > FAR * full_tol;
+        // Near the plant the next pass is a rounded one ([`NEAR`]), and so is the last
+        // pass allowed.
+        let near = err <= NEAR * full_tol
+            && v_fit.disagreement_pu <= VOLTAGE_AGREEMENT_PU
+            && v_fit.excess_pu <= NEAR_EXCESS_PU
+            && vuf_ok;
+        rounding |= near || passes + 1 >= max_passes;
         relaxed = None;
         if limit == LimitModel::Puf {
             pr.puf_scale = vuf_scale.clone();
@@ -726,6 +810,7 @@ pub fn plan_profiles(
         pr.loss_kw = loss;
         pr.q_feeder_kvar = qf;
         pr.loss_slope = slopes;
+        pr.proximal_weight = PROXIMAL_WEIGHT;
         if s.ems.puf_basis != crate::scenario::PufBasis::Meter {
             pr.puf_offset_kw = offsets;
         }
@@ -751,6 +836,7 @@ pub fn plan_profiles(
         vuf_limit_pct: s.ems.vuf_limit_pct,
         limit,
         passes,
+        pass_log,
         coupling_error_kw: err_kw,
         voltage_fit: v_fit,
         wall_s: t0.elapsed().as_secs_f64(),
@@ -974,6 +1060,37 @@ pub const COUPLING_TOL: f64 = 0.005;
 /// clarabel's tolerance on the relaxed passes before the plan and the plant agree: they
 /// only set the next linearisation point, whose own error is 1e-3 pu and more.
 const RELAXED_TOL: f64 = 1e-6;
+
+/// A pass whose plant P or Q error is above `FAR` times [`COUPLING_TOL`] is far from
+/// the plant: the next pass is solved to [`FAR_TOL`] (on the default day, the first
+/// two, 47 and 8 kW apart, against the 3.3 kW tolerance).
+const FAR: f64 = 4.0;
+
+/// clarabel's tolerance on the first pass and on a pass after a far one: its plan only
+/// sets the next linearisation point, some kW from where the plant will put it (on the
+/// default day, 11 and 14 interior-point iterations against 15 and 19 at
+/// [`RELAXED_TOL`]).
+const FAR_TOL: f64 = 1e-4;
+
+/// Within `NEAR` times [`COUPLING_TOL`] (and the voltages within
+/// [`VOLTAGE_AGREEMENT_PU`] of the model and [`NEAR_EXCESS_PU`] of their limits, the VUF
+/// within its limit), the next pass is a rounded one: it fixes the block groups at the
+/// levels nearest this pass's relaxed plan and solves once
+/// ([`DispatchProblem::solve_at_levels`]; relaxed and rounded if that does not apply).
+/// A pass near the plant typically lands within the tolerance (on the default day
+/// 3.7 kvar after the third pass, 0.4 kvar after the fourth), so its plan is the last.
+const NEAR: f64 = 1.5;
+
+/// The largest voltage excess beyond a limit of a pass near the plant, pu.
+const NEAR_EXCESS_PU: f64 = 0.005;
+
+/// Weight of the proximal term about each interval's linearisation point
+/// ([`DispatchProblem::proximal_weight`]): a shed fraction moved by 0.1 costs 1/2000 of
+/// its group's whole value, so a move worth 1 % of it goes a tenth of the way per pass.
+/// On the default day with the passes solved to 1e-5, without it the plan swapped groups
+/// of one priority pass after pass and ended 2.6 kW from the plant after 8 passes; with
+/// it, 0.1 kW after 4.
+const PROXIMAL_WEIGHT: f64 = 0.1;
 
 /// Plan and plant agree on a constrained node within this, pu.
 pub const VOLTAGE_AGREEMENT_PU: f64 = 0.002;

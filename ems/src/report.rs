@@ -87,7 +87,7 @@ struct PlanJson<'a> {
     binding: &'a [crate::problem::Binding],
     violations: &'a [crate::problem::Violation],
     rounding: &'a Option<crate::problem::Rounding>,
-    plant_coupling: CouplingJson,
+    plant_coupling: CouplingJson<'a>,
     /// Node voltages in the plan (`ems.voltage_in_plan`): the plant's check of them.
     voltage: Option<VoltageJson>,
     /// Every limit the plant checks, with its worst value, where, when and its margin;
@@ -145,8 +145,9 @@ struct VoltageJson {
 }
 
 #[derive(serde::Serialize)]
-struct CouplingJson {
+struct CouplingJson<'a> {
     passes: usize,
+    per_pass: &'a [crate::day_ahead::PassLog],
     max_p_error_kw: f64,
     max_p_error_pct_of_phase_rating: f64,
 }
@@ -190,6 +191,7 @@ pub fn plan_json(d: &DayAhead, scenario: &str) -> String {
         rounding: &d.plan.rounding,
         plant_coupling: CouplingJson {
             passes: d.passes,
+            per_pass: &d.pass_log,
             max_p_error_kw: d.coupling_error_kw,
             max_p_error_pct_of_phase_rating: 100.0 * d.coupling_error_kw
                 / d.problem.bess.phase_rating_kva(),

@@ -222,6 +222,22 @@ pub(super) fn build(
             }
         }
     }
+    if pr.proximal_weight > 0.0 {
+        // rho/2 v (x - x0)^2 = 1/2 (rho v) x^2 - rho v x0 x + const.
+        for (gi, g) in pr.groups.iter().enumerate() {
+            for t in 0..t_n {
+                let (Shed::Var(j), Some(sl)) = (shed[gi][t], pr.loss_slope_at(t)) else {
+                    continue;
+                };
+                let v = g.priority * dt_h * g.p_kw[t].iter().sum::<f64>() / pb;
+                let h = pr.proximal_weight * v;
+                if h > 0.0 {
+                    p_trip.push((j, j, h));
+                    q[j] -= h * sl.x0[gi];
+                }
+            }
+        }
+    }
     for t in 0..t_n {
         q[c0 + t] += w.curtail_per_kwh * dt_h;
         q[ch0 + t] += w.throughput_per_kwh * dt_h;

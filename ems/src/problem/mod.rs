@@ -508,6 +508,14 @@ pub struct DispatchProblem {
     /// interval: constant.
     #[serde(default)]
     pub loss_slope: Vec<Option<LossSlope>>,
+    /// Weight `rho` of a proximal term about each interval's loss-slope point `x0`:
+    /// `rho/2 sum_g v[g,t] (x[g,t] - x0[g,t])^2`, with `v[g,t]` the objective's own cost of
+    /// shedding group `g` whole in interval `t`; 0 = none. It damps the plant coupling's
+    /// passes (the linearisation holds near its point; groups of one priority are
+    /// otherwise interchangeable and the plan jumps between them) and leaves a fixed
+    /// point, where `x = x0`, where it is: there the term and its gradient vanish.
+    #[serde(default)]
+    pub proximal_weight: f64,
     /// The battery.
     pub bess: Bess,
     /// Rating constraint form.
@@ -806,7 +814,11 @@ pub struct Totals {
 /// Result of rounding block groups.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Rounding {
-    /// Objective of the relaxed problem.
+    /// Objective of the relaxed problem (of a plan rounded at the levels of an earlier
+    /// relaxed plan, [`DispatchProblem::solve_at_levels`], that plan's: the gap then also
+    /// holds what the problem's own change moved, and may be a little below 0). The
+    /// checker's findings on a plan solved without slack are not counted, here and in
+    /// `rounded_objective`.
     pub relaxed_objective: f64,
     /// Objective after rounding and re-solving.
     pub rounded_objective: f64,

@@ -22,6 +22,7 @@ pub(super) enum Outcome {
     Failed(SolverStatus),
 }
 
+#[derive(Default)]
 pub(super) struct Stats {
     pub(super) statuses: Vec<(String, String)>,
     pub(super) iterations: u32,
@@ -314,13 +315,7 @@ impl DispatchProblem {
     pub fn solve_relaxed(&self, opts: &SolveOptions) -> Result<Relaxed, ProblemError> {
         self.validate()?;
         let wall = Instant::now();
-        let mut stats = Stats {
-            statuses: Vec::new(),
-            iterations: 0,
-            solve_time_s: 0.0,
-            solves: 0,
-            size: (0, 0),
-        };
+        let mut stats = Stats::default();
         let fixed = self.initial_fixed();
         let stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
             .expect("slack allowed");
@@ -346,6 +341,59 @@ impl DispatchProblem {
         let mut plan = self.round_and_plan(stage, fixed, stats, wall, opts)?;
         plan.solver.wall_time_s += relaxed.plan.solver.wall_time_s;
         Ok(plan)
+    }
+
+    /// One solve with every block group fixed at the level nearest its fraction in
+    /// `relaxed_plan` (a relaxed plan of a problem like this one, e.g. the last pass of
+    /// the plant coupling, whose linearisation this one updates): the rounding of
+    /// [`Self::solve_with`] in one solve instead of two, where every block group has one
+    /// priority (the levels' order cannot matter). Its [`Plan::rounding`] compares with
+    /// `relaxed_plan`'s objective. `Ok(None)` when there are several priorities among
+    /// the block groups, when `relaxed_plan` is not the problem's size, or when the
+    /// rounded problem is infeasible (then [`Self::solve_with`] rounds up as it needs).
+    pub fn solve_at_levels(
+        &self,
+        relaxed_plan: &Plan,
+        opts: &SolveOptions,
+    ) -> Result<Option<Plan>, ProblemError> {
+        self.validate()?;
+        let block_groups = self.block_groups();
+        let t_n = self.intervals();
+        let one_priority = block_groups
+            .windows(2)
+            .all(|w| self.groups[w[0]].priority == self.groups[w[1]].priority);
+        let sized = relaxed_plan.shed_fraction.len() == self.groups.len()
+            && relaxed_plan.shed_fraction.iter().all(|g| g.len() == t_n);
+        if !opts.round_blocks || opts.round_first.is_some() || !one_priority || !sized {
+            return Ok(None);
+        }
+        let wall = Instant::now();
+        let mut stats = Stats::default();
+        let mut fixed = self.initial_fixed();
+        for &g in &block_groups {
+            let levels = self.groups[g].shed.levels();
+            for t in 0..t_n {
+                if fixed[g][t].is_none() {
+                    fixed[g][t] = Some(nearest_level(&levels, relaxed_plan.shed_fraction[g][t]));
+                }
+            }
+        }
+        let Some(stage) = solve_stage(self, &fixed, false, false, opts, "at levels", &mut stats)?
+        else {
+            return Ok(None);
+        };
+        let mut plan = self.plan_from(&stage, &stats, wall, None);
+        let relaxed_obj = rounding_objective(self, relaxed_plan);
+        let rounded_obj = rounding_objective(self, &plan);
+        plan.rounding = Some(Rounding {
+            relaxed_objective: relaxed_obj,
+            rounded_objective: rounded_obj,
+            relative_gap: (rounded_obj - relaxed_obj) / relaxed_obj.abs().max(1e-9),
+            rounded_up: Vec::new(),
+            intervals: None,
+        });
+        self.snap_levels(&mut plan, None);
+        Ok(Some(plan))
     }
 
     /// The groups shed in blocks (a plan rounds them), by index.
@@ -377,7 +425,7 @@ impl DispatchProblem {
         let block_groups = self.block_groups();
         if opts.round_blocks && !block_groups.is_empty() {
             let relaxed_plan = self.plan_from(&stage, &stats, wall, None);
-            let relaxed_obj = relaxed_plan.objective.total();
+            let relaxed_obj = rounding_objective(self, &relaxed_plan);
             // Priority levels, most valuable first; the block groups of one level are
             // rounded together and re-solved once.
             let mut levels_desc: Vec<f64> = block_groups
@@ -430,7 +478,7 @@ impl DispatchProblem {
                 }
             }
             let plan = self.plan_from(&stage, &stats, wall, None);
-            let rounded_obj = plan.objective.total();
+            let rounded_obj = rounding_objective(self, &plan);
             rounding = Some(Rounding {
                 relaxed_objective: relaxed_obj,
                 rounded_objective: rounded_obj,
@@ -803,6 +851,19 @@ pub(super) fn totals_of(pr: &DispatchProblem, plan: &Plan) -> Totals {
 
 /// The objective of a plan, by term, in physical units (weights x kWh or kW; slack
 /// penalty on the plan's violations of the slackable constraints).
+/// The objective [`Rounding`] compares: [`objective_of`], without the checker's
+/// findings on a plan solved without slack (a relaxed solve to 1e-6 can end some 1e-5 of
+/// the capacity past an SOC bound, which the slack's price would count as hundreds).
+fn rounding_objective(pr: &DispatchProblem, plan: &Plan) -> f64 {
+    let o = objective_of(pr, plan);
+    o.total()
+        - if plan.status == PlanStatus::WithSlack {
+            0.0
+        } else {
+            o.slack
+        }
+}
+
 pub fn objective_of(pr: &DispatchProblem, plan: &Plan) -> ObjectiveTerms {
     let dt_h = pr.dt_h();
     let w = &pr.weights;

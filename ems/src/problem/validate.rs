@@ -24,6 +24,7 @@ impl DispatchProblem {
             loss_kw: Vec::new(),
             q_feeder_kvar: Vec::new(),
             loss_slope: Vec::new(),
+            proximal_weight: 0.0,
             bess,
             rating: RatingModel::Cone,
             puf_max: None,
@@ -212,6 +213,12 @@ impl DispatchProblem {
                     ));
                 }
             }
+        }
+        if !(self.proximal_weight.is_finite() && self.proximal_weight >= 0.0) {
+            return Err(invalid(
+                "proximal_weight",
+                format!("must be finite and >= 0, is {}", self.proximal_weight),
+            ));
         }
         if !self.loss_slope.is_empty() && self.loss_slope.len() != self.intervals() {
             return Err(invalid(

@@ -354,8 +354,10 @@ fn critical_load_above_the_rating_names_the_rating_and_its_interval() {
     assert_eq!(plan.violations.len(), t);
 }
 
-#[test]
-fn blocks_are_rounded_in_priority_order_and_the_gap_is_reported() {
+/// Two intervals of a block group (blocks 0.25, 0.25, 0.5 of 300 kW, priority 1) and a
+/// continuous group (300 kW, priority 5) against 420 kW of PV, the battery at its
+/// minimum: 180 kW to shed.
+fn blocks_case() -> DispatchProblem {
     let t = 2;
     let mut blocks = balanced("blocks", 300.0, 1.0, t);
     blocks.shed = ShedMode::Blocks {
@@ -369,6 +371,12 @@ fn blocks_are_rounded_in_priority_order_and_the_gap_is_reported() {
         bess(10.0, TerminalSoc::Free),
     );
     p.weights = exact_weights();
+    p
+}
+
+#[test]
+fn blocks_are_rounded_in_priority_order_and_the_gap_is_reported() {
+    let p = blocks_case();
     let plan = checked(&p);
     // Deficit 180 kW: relaxed, the block group sheds 0.6 (cost 180 per h); rounded to the
     // nearest level 0.5 (150 kW) the continuous group sheds the other 30 kW at 5 /kWh.
@@ -382,6 +390,57 @@ fn blocks_are_rounded_in_priority_order_and_the_gap_is_reported() {
     assert!((r.relaxed_objective - 2.0 * 180.0).abs() < 1e-5);
     assert!((r.rounded_objective - 2.0 * 300.0).abs() < 1e-5);
     assert!((r.relative_gap - 120.0 / 180.0).abs() < 1e-6);
+}
+
+/// Rounding at the levels of a relaxed plan in one solve (`solve_at_levels`), against the
+/// relaxed solve and its rounding (`solve_with`) on the same case: the same plan (block
+/// group at 0.5, continuous at 0.1) and gap. With a second block group at another
+/// priority it does not apply (`None`: the levels' order could matter), nor when the
+/// rounded problem is infeasible.
+#[test]
+fn rounding_at_the_levels_of_a_relaxed_plan_is_the_rounding_in_one_solve() {
+    let t = 2;
+    let p = blocks_case();
+    let opts = ems::problem::SolveOptions::default();
+    let relaxed = p.solve_relaxed(&opts).unwrap().plan().clone();
+    assert!((relaxed.shed_fraction[0][0] - 0.6).abs() < 1e-6);
+    let at = p
+        .solve_at_levels(&relaxed, &opts)
+        .unwrap()
+        .expect("one priority");
+    let rounded = checked(&p);
+    assert_eq!(at.solver.solves, 1);
+    for g in 0..2 {
+        for k in 0..t {
+            assert!(
+                (at.shed_fraction[g][k] - rounded.shed_fraction[g][k]).abs() < 1e-7,
+                "group {g} interval {k}: {} against {}",
+                at.shed_fraction[g][k],
+                rounded.shed_fraction[g][k]
+            );
+        }
+    }
+    assert_eq!(at.shed_fraction[0][0], 0.5);
+    let (ra, rr) = (at.rounding.unwrap(), rounded.rounding.unwrap());
+    assert!(
+        (ra.relative_gap - rr.relative_gap).abs() < 1e-6,
+        "{ra:?} {rr:?}"
+    );
+    // Two block priorities: not this way.
+    let mut other = p.groups[0].clone();
+    other.name = "other".into();
+    other.priority = 2.0;
+    let mut two = p.clone();
+    two.groups.push(other);
+    let relaxed2 = two.solve_relaxed(&opts).unwrap().plan().clone();
+    assert!(two.solve_at_levels(&relaxed2, &opts).unwrap().is_none());
+    // Levels that cannot be served (block group held at 0 where 180 kW must go, the
+    // continuous group capped at 0.1): infeasible, so `None`.
+    let mut capped = p.clone();
+    capped.groups[1].shed = ShedMode::Continuous { max_fraction: 0.1 };
+    let mut low = relaxed.clone();
+    low.shed_fraction[0] = vec![0.1; t];
+    assert!(capped.solve_at_levels(&low, &opts).unwrap().is_none());
 }
 
 #[test]
@@ -481,4 +540,72 @@ fn losses_moving_with_the_shedding_set_the_shed_fraction() {
     bad.loss_slope = vec![Some(s)];
     let e = bad.solve().unwrap_err().to_string();
     assert!(e.contains("loss_slope[0]"), "{e}");
+}
+
+/// The proximal term about the linearisation point (`DispatchProblem::proximal_weight`).
+/// Two groups of one priority, 450 kW a phase each, against a phase rating of
+/// S/3 = 666.7 kVA: `x_a + x_b = 233.3 / 450 = 0.51852` is all the problem asks, any
+/// split costs the same. About the point (0.5, 0) the term picks the split nearest it,
+/// `x_a - 0.5 = x_b`: (0.50926, 0.00926). About the point (0.2, 0.3) it is
+/// (0.20926, 0.30926). With one group worth more, its point at the optimum
+/// (`x_a = 0.51852, x_b = 0`) is a fixed point: the term leaves it where it is, and from
+/// (0, 0.5) the move to it is worth more than the term holds back.
+#[test]
+fn the_proximal_term_keeps_the_split_nearest_the_point() {
+    let t = 1;
+    let slope = |x0: [f64; 2]| ems::problem::LossSlope {
+        x0: x0.to_vec(),
+        c0_kw: 0.0,
+        vset0_pu: 1.0,
+        dp_shed_kw: vec![[0.0; 3]; 2],
+        dq_shed_kvar: vec![[0.0; 3]; 2],
+        dp_curtail: [0.0; 3],
+        dq_curtail: [0.0; 3],
+        dp_vset_kw: [0.0; 3],
+        dq_vset_kvar: [0.0; 3],
+    };
+    let need = (900.0 - S_KVA / 3.0) / 450.0;
+    let solve = |prio_b: f64, x0: [f64; 2], weight: f64| {
+        let groups = vec![
+            flat("a", [450.0; 3], [0.0; 3], 1.0, t),
+            flat("b", [450.0; 3], [0.0; 3], prio_b, t),
+        ];
+        let mut p = DispatchProblem::new(300.0, groups, vec![0.0], bess(50.0, TerminalSoc::Free));
+        p.weights = exact_weights();
+        p.loss_slope = vec![Some(slope(x0))];
+        p.proximal_weight = weight;
+        let plan = checked(&p);
+        [plan.shed_fraction[0][0], plan.shed_fraction[1][0]]
+    };
+    for (x0, want) in [
+        ([0.5, 0.0], [0.5 + (need - 0.5) / 2.0, (need - 0.5) / 2.0]),
+        (
+            [0.2, 0.3],
+            [0.2 + (need - 0.5) / 2.0, 0.3 + (need - 0.5) / 2.0],
+        ),
+    ] {
+        let x = solve(1.0, x0, 0.1);
+        println!("about {x0:?}: shed {x:?}, want {want:?}");
+        for g in 0..2 {
+            assert!(
+                (x[g] - want[g]).abs() < 1e-5,
+                "about {x0:?}: {x:?}, want {want:?}"
+            );
+        }
+    }
+    // A fixed point stays: b worth twice a, the point at the optimum.
+    let x = solve(2.0, [need, 0.0], 0.1);
+    assert!((x[0] - need).abs() < 1e-5 && x[1].abs() < 1e-5, "{x:?}");
+    // A move worth more than the term goes the whole way: from (0, 0.5), stationarity
+    // `1 + 0.1 x_a = 2 + 0.2 (x_b - 0.5)` has no split with x_b >= 0, so (0.51852, 0).
+    let x = solve(2.0, [0.0, 0.5], 0.1);
+    assert!((x[0] - need).abs() < 1e-5 && x[1].abs() < 1e-5, "{x:?}");
+    // A negative or non-finite weight is refused, naming the field.
+    for w in [-0.1, f64::NAN] {
+        let groups = vec![flat("a", [450.0; 3], [0.0; 3], 1.0, t)];
+        let mut p = DispatchProblem::new(300.0, groups, vec![0.0], bess(50.0, TerminalSoc::Free));
+        p.proximal_weight = w;
+        let e = p.solve().unwrap_err().to_string();
+        assert!(e.contains("proximal_weight"), "{e}");
+    }
 }
