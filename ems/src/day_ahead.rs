@@ -1059,18 +1059,18 @@ pub const COUPLING_TOL: f64 = 0.005;
 
 /// clarabel's tolerance on the relaxed passes before the plan and the plant agree: they
 /// only set the next linearisation point, whose own error is 1e-3 pu and more.
-const RELAXED_TOL: f64 = 1e-6;
+pub const RELAXED_TOL: f64 = 1e-6;
 
 /// A pass whose plant P or Q error is above `FAR` times [`COUPLING_TOL`] is far from
 /// the plant: the next pass is solved to [`FAR_TOL`] (on the default day, the first
 /// two, 47 and 8 kW apart, against the 3.3 kW tolerance).
-const FAR: f64 = 4.0;
+pub const FAR: f64 = 4.0;
 
 /// clarabel's tolerance on the first pass and on a pass after a far one: its plan only
 /// sets the next linearisation point, some kW from where the plant will put it (on the
 /// default day, 11 and 14 interior-point iterations against 15 and 19 at
 /// [`RELAXED_TOL`]).
-const FAR_TOL: f64 = 1e-4;
+pub const FAR_TOL: f64 = 1e-4;
 
 /// Within `NEAR` times [`COUPLING_TOL`] (and the voltages within
 /// [`VOLTAGE_AGREEMENT_PU`] of the model and [`NEAR_EXCESS_PU`] of their limits, the VUF
@@ -1079,10 +1079,10 @@ const FAR_TOL: f64 = 1e-4;
 /// ([`DispatchProblem::solve_at_levels`]; relaxed and rounded if that does not apply).
 /// A pass near the plant typically lands within the tolerance (on the default day
 /// 3.7 kvar after the third pass, 0.4 kvar after the fourth), so its plan is the last.
-const NEAR: f64 = 1.5;
+pub const NEAR: f64 = 1.5;
 
 /// The largest voltage excess beyond a limit of a pass near the plant, pu.
-const NEAR_EXCESS_PU: f64 = 0.005;
+pub const NEAR_EXCESS_PU: f64 = 0.005;
 
 /// Weight of the proximal term about each interval's linearisation point
 /// ([`DispatchProblem::proximal_weight`]): a shed fraction moved by 0.1 costs 1/2000 of
@@ -1090,7 +1090,7 @@ const NEAR_EXCESS_PU: f64 = 0.005;
 /// On the default day with the passes solved to 1e-5, without it the plan swapped groups
 /// of one priority pass after pass and ended 2.6 kW from the plant after 8 passes; with
 /// it, 0.1 kW after 4.
-const PROXIMAL_WEIGHT: f64 = 0.1;
+pub const PROXIMAL_WEIGHT: f64 = 0.1;
 
 /// Plan and plant agree on a constrained node within this, pu.
 pub const VOLTAGE_AGREEMENT_PU: f64 = 0.002;

@@ -225,7 +225,7 @@ pub const BEYOND_ROWS_PER_SIDE: usize = 12;
 /// A node's row is implied by a taken one's when their sensitivities have a cosine above
 /// this and the move that brings the taken node to its limit brings this one to its own
 /// (`rows`); a node beyond its limit always has its own row.
-const PARALLEL_COS: f64 = 0.995;
+pub const PARALLEL_COS: f64 = 0.995;
 
 /// Rows for an operating point with shed fractions `x0`, curtailment `c0_kw` and set
 /// point `vset0_pu` (nominal `vset_nominal_pu`): on each side, the nodes within the
