@@ -178,6 +178,10 @@ pub struct PassLog {
     /// constrained node voltage, pu.
     pub v_disagreement_pu: f64,
     pub v_excess_pu: f64,
+    /// Largest plant VUF less the plan's VUF limit (the limit less the margin),
+    /// percentage points (negative: every interval within), and the intervals above it.
+    pub vuf_over_pct: f64,
+    pub vuf_intervals_above: usize,
 }
 
 /// The groups of a scenario on its feeder: the scenario's own, the IEEE 123 default when
@@ -754,13 +758,19 @@ pub fn plan_profiles(
         // Converged when the plan's P and Q both agree with the plant's (and its node
         // voltages, when they are in the plan).
         // Every interval's plant VUF within the plan's limit (the limit less the margin);
-        // an interval above it has its unbalance limit tightened in proportion.
+        // an interval above it has the limit its plan holds tightened by the ratio, so
+        // that the same plan-plant difference next pass lands on the plan's limit (the
+        // check is against the plan's limit itself, not the tightened one: against that a
+        // constant difference is chased pass after pass).
         let mut vuf_ok = true;
+        let mut vuf_over = f64::NEG_INFINITY;
+        let mut vuf_above = 0;
         for (t, st) in checks.iter().enumerate() {
-            if st.vuf_pct > vuf_plan_pct * vuf_scale[t] * (1.0 + 1e-3) {
+            vuf_over = vuf_over.max(st.vuf_pct - vuf_plan_pct);
+            if st.vuf_pct > vuf_plan_pct * (1.0 + 1e-3) {
+                vuf_above += 1;
                 vuf_ok = false;
-                vuf_scale[t] =
-                    (vuf_scale[t] * 0.998 * vuf_plan_pct * vuf_scale[t] / st.vuf_pct).max(0.5);
+                vuf_scale[t] = (vuf_scale[t] * 0.998 * vuf_plan_pct / st.vuf_pct).max(0.5);
             }
         }
         pass_log.push(PassLog {
@@ -780,6 +790,8 @@ pub fn plan_profiles(
             q_error_kvar: err_kvar,
             v_disagreement_pu: v_fit.disagreement_pu,
             v_excess_pu: v_fit.excess_pu,
+            vuf_over_pct: vuf_over,
+            vuf_intervals_above: vuf_above,
         });
         // Before the block groups are rounded, to half the tolerance: rounding moves the
         // point by a block, and the rounded plan is held to the whole.

@@ -17,7 +17,9 @@
 //! equally (a 1-phase wye load on node k belongs to phase k; 3-phase loads split in
 //! thirds); a delta load's branches share it equally and each branch splits half to each
 //! of its two nodes (a 1-phase delta load between nodes i and j is half on phase i, half
-//! on phase j). Unknown member names, loads in two groups and enabled loads in no group
+//! on phase j; given one node only, its second conductor is grounded as OpenDSS pads it,
+//! and the load is all on that one phase, as IEEE 34's `Bus1=832.1 Phases=1
+//! Conn=Delta`). Unknown member names, loads in two groups and enabled loads in no group
 //! are errors: every load in the island must be planned.
 //!
 //! # Demand per interval
@@ -339,13 +341,18 @@ pub fn load_phase_shares(load: &Load) -> Result<[f64; 3], GroupError> {
         Connection::Delta => {
             // Branch i between conductor i and i+1 (cyclic); 1-phase: the two conductors.
             let branches: Vec<(u32, u32)> = if load.phases == 1 {
-                if nodes.len() < 2 {
-                    return Err(GroupError::UnsupportedLoad {
-                        load: load.name.clone(),
-                        reason: "1-phase delta load with fewer than two conductors".into(),
-                    });
+                // A conductor not given is grounded (OpenDSS's padding, as the power
+                // flow's).
+                match nodes[..] {
+                    [] => {
+                        return Err(GroupError::UnsupportedLoad {
+                            load: load.name.clone(),
+                            reason: "1-phase delta load with no conductor".into(),
+                        })
+                    }
+                    [i] => vec![(i, 0)],
+                    [i, j, ..] => vec![(i, j)],
                 }
-                vec![(nodes[0], nodes[1])]
             } else {
                 if nodes.len() < load.phases || load.phases < 2 {
                     return Err(GroupError::UnsupportedLoad {
@@ -363,8 +370,14 @@ pub fn load_phase_shares(load: &Load) -> Result<[f64; 3], GroupError> {
             };
             let w = 1.0 / branches.len() as f64;
             for (i, j) in branches {
-                share[phase_of_node(&load.name, i)?] += 0.5 * w;
-                share[phase_of_node(&load.name, j)?] += 0.5 * w;
+                match (i, j) {
+                    // A branch to ground is all on its phase node.
+                    (k, 0) | (0, k) if k != 0 => share[phase_of_node(&load.name, k)?] += w,
+                    _ => {
+                        share[phase_of_node(&load.name, i)?] += 0.5 * w;
+                        share[phase_of_node(&load.name, j)?] += 0.5 * w;
+                    }
+                }
             }
         }
     }

@@ -80,15 +80,29 @@ fn a_plan_the_plant_breaks_is_unconfirmed() {
     assert!(vuf["time"].as_str().unwrap().starts_with("2019-"));
 }
 
+/// The default day with both limits, and the Y-Yg day (no grounding transformer) with
+/// `sequence`, where the plant's VUF comes out above the plan's limit at first (49
+/// intervals after the first pass) and the iteration tightens those intervals' limits:
+/// every interval's plant VUF within the plan's limit (3 % less the margin), the plan
+/// confirmed, in 5 passes at most (before the tightening was checked against the
+/// tightened limit itself it chased a constant 0.11-point plan-plant difference through
+/// all 8 passes).
 #[test]
 fn the_iterated_plans_are_confirmed() {
     let dir = tempfile::tempdir().unwrap();
-    for limit in ["sequence", "puf"] {
-        let o = plan(Path::new("scenarios/default.toml"), limit, dir.path());
+    for (scenario, limit) in [
+        ("scenarios/default.toml", "sequence"),
+        ("scenarios/default.toml", "puf"),
+        ("scenarios/ieee123-yyg.toml", "sequence"),
+    ] {
+        let o = plan(Path::new(scenario), limit, dir.path());
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let v = plan_json(dir.path());
+        let limit = format!("{scenario} {limit}");
         assert_eq!(v["confirmation"]["confirmed"], true, "{limit}");
         assert_eq!(v["status"], "optimal", "{limit}");
+        let passes = v["plant_coupling"]["passes"].as_u64().unwrap();
+        assert!(passes <= 5, "{limit}: {passes} passes");
         let vuf = &v["vuf"];
         assert_eq!(vuf["limit_pct"], 3.0);
         assert!(vuf["above_limit"].as_array().unwrap().is_empty(), "{vuf}");
@@ -105,19 +119,22 @@ fn the_iterated_plans_are_confirmed() {
             .map(|x| x.as_f64().unwrap())
             .collect();
         assert_eq!(plant.len(), v["intervals"].as_u64().unwrap() as usize);
-        // The plan's own limit is below 3 % by the forecast's load rise inside an
-        // interval; the plant holds it (to the 0.1 % of itself the iteration stops at).
+        // The plan's limit is below 3 % by the forecast's load rise inside an interval
+        // (and an interval the plant found above it holds its plan to less); the plant
+        // holds it (to the 0.1 % of itself the iteration stops at).
         let rise = vuf["load_rise"].as_f64().unwrap();
         assert!(rise > 0.0 && rise < 0.1, "{rise}");
+        let plan_limit = 3.0 / (1.0 + rise);
         for (t, (p, l)) in plant.iter().zip(&own).enumerate() {
+            assert!(*l <= plan_limit + 1e-12, "{limit} interval {t}: {l}");
             assert!(
-                *l <= 3.0 / (1.0 + rise) + 1e-12,
-                "{limit} interval {t}: {l}"
+                *p <= plan_limit * 1.001,
+                "{limit} interval {t}: plant {p} > the plan's limit {plan_limit}"
             );
-            assert!(
-                *p <= l * 1.001,
-                "{limit} interval {t}: plant {p} > plan's {l}"
-            );
+        }
+        let tightened = own.iter().filter(|l| **l < plan_limit - 1e-9).count();
+        if scenario.contains("yyg") {
+            assert!(tightened > 0, "{limit}: no interval tightened");
         }
     }
 }

@@ -35,6 +35,18 @@ fn phase_split_rules() {
     for v in s47 {
         assert!((v - 1.0 / 3.0).abs() < 1e-15);
     }
+    // A 1-phase delta load given one node (IEEE 34's `Bus1=832.1 Phases=1 Conn=Delta`):
+    // OpenDSS grounds the conductor not given, as the power flow does, so the load is all
+    // on that phase; a branch given as node 2 to node 0 likewise.
+    let mut one = get("s35a").clone();
+    one.bus1.nodes = vec![1];
+    assert_eq!(load_phase_shares(&one).unwrap(), [1.0, 0.0, 0.0]);
+    one.bus1.nodes = vec![2, 0];
+    assert_eq!(load_phase_shares(&one).unwrap(), [0.0, 1.0, 0.0]);
+    one.bus1.nodes = vec![0, 0];
+    assert!(load_phase_shares(&one).is_err());
+    one.bus1.nodes = vec![];
+    assert!(load_phase_shares(&one).is_err());
 }
 
 #[test]
