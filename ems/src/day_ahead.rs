@@ -228,6 +228,31 @@ pub fn window_for(s: &Scenario, p: &profile::Profile) -> Result<Window, DayAhead
     ))
 }
 
+/// The phase nodes (1-3) of every bus with an enabled load (not the sequence model's
+/// probes) and of the PCC bus `pcc_bus`, the plant's own buses (`bess_*`, `gt_*`)
+/// excluded: [`PlanningPlant::service_nodes`].
+fn service_nodes(pf: &PowerFlow, pcc_bus: &str) -> Vec<usize> {
+    let mut buses: std::collections::HashSet<String> = pf
+        .network()
+        .loads
+        .iter()
+        .filter(|l| l.enabled && !l.name.starts_with("probe_"))
+        .map(|l| l.bus1.bus.to_ascii_lowercase())
+        .collect();
+    buses.insert(pcc_bus.to_ascii_lowercase());
+    pf.nodes()
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| {
+            (1..=3).contains(&n.node)
+                && buses.contains(&n.bus)
+                && !n.bus.starts_with("bess_")
+                && !n.bus.starts_with("gt_")
+        })
+        .map(|(i, _)| i)
+        .collect()
+}
+
 /// The plant for planning: the islanded feeder with the BESS plant, compiled.
 #[derive(Debug, Clone)]
 pub struct PlanningPlant {
@@ -243,6 +268,11 @@ pub struct PlanningPlant {
     pub probes: [usize; 3],
     /// The BESS set point the source's EMF is defined at, pu.
     pub v_setpoint0_pu: f64,
+    /// The nodes whose voltages count (ANSI C84.1 applies at the points of service):
+    /// every phase node (1-3) of a bus with a load, and of the PCC; not the plant's own
+    /// buses (BESS, grounding transformer), nor nodes without load, as a regulator's
+    /// input on a long feeder. Indices into `pf.nodes()`, in order.
+    pub service_nodes: Vec<usize>,
 }
 
 impl PlanningPlant {
@@ -287,6 +317,7 @@ impl PlanningPlant {
             message: e.to_string(),
         })?;
         pf.set_max_iterations(100);
+        let service_nodes = service_nodes(&pf, &handles.pcc_bus);
         Ok(Self {
             pf,
             handles,
@@ -294,7 +325,25 @@ impl PlanningPlant {
             s_phase_kva: s.bess.rating_kva / 3.0,
             probes: [first, first + 1, first + 2],
             v_setpoint0_pu: s.bess.v_setpoint_pu,
+            service_nodes,
         })
+    }
+
+    /// Lowest and highest voltage over [`PlanningPlant::service_nodes`] at the present
+    /// solution: (index into `pf.nodes()`, pu) each; `None` without any.
+    pub fn service_extremes(&self) -> Option<((usize, f64), (usize, f64))> {
+        let (nodes, v) = (self.pf.nodes(), self.pf.voltages());
+        let mut it = self
+            .service_nodes
+            .iter()
+            .map(|&i| (i, v[i].norm() / nodes[i].vbase_v));
+        let first = it.next()?;
+        Some(it.fold((first, first), |(lo, hi), x| {
+            (
+                if x.1 < lo.1 { x } else { lo },
+                if x.1 > hi.1 { x } else { hi },
+            )
+        }))
     }
 
     /// Sets the BESS voltage set point (pu of the inverter base) for the next solves.
@@ -335,18 +384,9 @@ impl PlanningPlant {
             interval,
             message: e.to_string(),
         })?;
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for (n, v) in self.pf.nodes().iter().zip(self.pf.voltages()) {
-            if n.node >= 1
-                && n.node <= 3
-                && !n.bus.starts_with("bess_")
-                && !n.bus.starts_with("gt_")
-            {
-                let pu = v.norm() / n.vbase_v;
-                lo = lo.min(pu);
-                hi = hi.max(pu);
-            }
-        }
+        let ((_, lo), (_, hi)) = self
+            .service_extremes()
+            .unwrap_or(((0, f64::INFINITY), (0, f64::NEG_INFINITY)));
         Ok(PlantInterval {
             p_kw: st.p_w.map(|x| x / 1e3),
             q_kvar: st.q_var.map(|x| x / 1e3),

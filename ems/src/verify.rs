@@ -1092,34 +1092,18 @@ impl<S: Scheduler> ClosedLoop<S> {
     }
 }
 
-/// Lowest and highest feeder phase-node voltage (bus.node, pu), the plant's own buses
-/// (BESS, grounding transformer) excluded.
+/// Lowest and highest voltage (bus.node, pu) over the nodes whose voltages count
+/// ([`PlanningPlant::service_nodes`]: the load buses and the PCC).
 pub(crate) fn node_extremes(p: &PlanningPlant) -> ((String, f64), (String, f64)) {
-    let mut lo = (String::new(), f64::INFINITY);
-    let mut hi = (String::new(), f64::NEG_INFINITY);
-    let mut lo_i = None;
-    let mut hi_i = None;
-    for (i, (n, v)) in p.pf.nodes().iter().zip(p.pf.voltages()).enumerate() {
-        if n.node >= 1 && n.node <= 3 && !n.bus.starts_with("bess_") && !n.bus.starts_with("gt_") {
-            let pu = v.norm() / n.vbase_v;
-            if pu < lo.1 {
-                lo.1 = pu;
-                lo_i = Some(i);
-            }
-            if pu > hi.1 {
-                hi.1 = pu;
-                hi_i = Some(i);
-            }
-        }
-    }
-    let name = |i: Option<usize>| {
-        i.map(|i| {
-            let n = &p.pf.nodes()[i];
-            format!("{}.{}", n.bus, n.node)
-        })
-        .unwrap_or_default()
+    let name = |i: usize| {
+        let n = &p.pf.nodes()[i];
+        format!("{}.{}", n.bus, n.node)
     };
-    lo.0 = name(lo_i);
-    hi.0 = name(hi_i);
-    (lo, hi)
+    match p.service_extremes() {
+        Some(((lo, v_lo), (hi, v_hi))) => ((name(lo), v_lo), (name(hi), v_hi)),
+        None => (
+            (String::new(), f64::INFINITY),
+            (String::new(), f64::NEG_INFINITY),
+        ),
+    }
 }

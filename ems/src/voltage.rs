@@ -68,21 +68,11 @@ pub const RESPONSE_REFINEMENTS: usize = 1;
 /// Every phase node of a bus with a load, and the PCC's phase nodes (the plant's own
 /// buses excluded), in power-flow order.
 pub fn constrained_nodes(plant: &PlanningPlant) -> Vec<(usize, String)> {
-    let net = plant.pf.network();
-    let mut buses: std::collections::HashSet<String> = net
-        .loads
-        .iter()
-        .filter(|l| l.enabled && !l.name.starts_with("probe_"))
-        .map(|l| l.bus1.bus.to_ascii_lowercase())
-        .collect();
-    buses.insert(plant.handles.pcc_bus.to_ascii_lowercase());
+    let nodes = plant.pf.nodes();
     plant
-        .pf
-        .nodes()
+        .service_nodes
         .iter()
-        .enumerate()
-        .filter(|(_, n)| (1..=3).contains(&n.node) && buses.contains(&n.bus))
-        .map(|(i, n)| (i, format!("{}.{}", n.bus, n.node)))
+        .map(|&i| (i, format!("{}.{}", nodes[i].bus, nodes[i].node)))
         .collect()
 }
 

@@ -297,3 +297,60 @@ fn the_closed_loop_with_voltages_in_the_dispatch_holds_range_a() {
     );
     assert!(with.iter().any(|r| r.dispatch.v_setpoint_pu > 1.0 + 1e-3));
 }
+
+/// The nodes whose voltages count (`PlanningPlant::service_nodes`, the plan's
+/// constrained nodes, the closed loop's and the confirmation's extremes): every phase
+/// node of each bus with a load on IEEE 123, and the PCC's; no node of a bus without load
+/// (IEEE 123 has junctions and regulator outputs without, as IEEE 34 has its regulators'
+/// input buses), nor of the plant's own buses. Counted from the feeder's own load list.
+#[test]
+fn the_voltages_that_count_are_at_the_loads_and_the_pcc() {
+    let p = plant();
+    let nodes = p.pf.nodes();
+    let mut load_buses: std::collections::HashSet<String> =
+        p.pf.network()
+            .loads
+            .iter()
+            .filter(|l| l.enabled && !l.name.starts_with("probe_"))
+            .map(|l| l.bus1.bus.to_ascii_lowercase())
+            .collect();
+    load_buses.insert(p.handles.pcc_bus.to_ascii_lowercase());
+    let want: Vec<usize> = (0..nodes.len())
+        .filter(|&i| {
+            (1..=3).contains(&nodes[i].node)
+                && load_buses.contains(&nodes[i].bus)
+                && !nodes[i].bus.starts_with("bess_")
+                && !nodes[i].bus.starts_with("gt_")
+        })
+        .collect();
+    assert_eq!(p.service_nodes, want);
+    // Some feeder phase nodes are left out (buses without load), none of a load bus.
+    let feeder_phase_nodes = (0..nodes.len())
+        .filter(|&i| {
+            (1..=3).contains(&nodes[i].node)
+                && !nodes[i].bus.starts_with("bess_")
+                && !nodes[i].bus.starts_with("gt_")
+        })
+        .count();
+    println!(
+        "{} service nodes of {} feeder phase nodes",
+        want.len(),
+        feeder_phase_nodes
+    );
+    assert!(want.len() > 100 && want.len() < feeder_phase_nodes);
+    let names: Vec<String> = voltage::constrained_nodes(&p)
+        .into_iter()
+        .map(|(_, n)| n)
+        .collect();
+    assert!(names.iter().any(|n| n.starts_with("65.")), "load bus 65");
+    assert!(names
+        .iter()
+        .any(|n| n == &format!("{}.1", p.handles.pcc_bus)));
+    // The extremes are over these nodes.
+    let ((lo, v_lo), (hi, v_hi)) = p.service_extremes().unwrap();
+    assert!(want.contains(&lo) && want.contains(&hi) && v_lo <= v_hi);
+    for &i in &want {
+        let v = p.pf.voltages()[i].norm() / nodes[i].vbase_v;
+        assert!(v >= v_lo && v <= v_hi);
+    }
+}
