@@ -12,6 +12,7 @@ mod common;
 mod frictions;
 mod ieee13_island;
 mod limits;
+mod other_feeders;
 mod output_safety;
 mod plan;
 mod plan_confirm;
