@@ -1130,8 +1130,12 @@ pub const FAR_TOL: f64 = 1e-4;
 /// levels nearest this pass's relaxed plan and solves once
 /// ([`DispatchProblem::solve_at_levels`]; relaxed and rounded if that does not apply).
 /// A pass near the plant typically lands within the tolerance (on the default day
-/// 3.7 kvar after the third pass, 0.4 kvar after the fourth), so its plan is the last.
-pub const NEAR: f64 = 1.5;
+/// 3.7 kvar after the third pass, 0.4 kvar after the fourth; on the winter load and PV
+/// 6.4 kW after the third, 0.5 kW after the fourth), so its plan is the last. Of 24
+/// day-ahead plans (the three load and two clear-sky PV profiles, default and pf08c,
+/// both limits) 21 end after four passes and 3 after five (at 1.5 times the tolerance,
+/// 14 and 10).
+pub const NEAR: f64 = 2.0;
 
 /// The largest voltage excess beyond a limit of a pass near the plant, pu.
 pub const NEAR_EXCESS_PU: f64 = 0.005;
