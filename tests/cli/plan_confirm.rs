@@ -138,3 +138,46 @@ fn the_iterated_plans_are_confirmed() {
         }
     }
 }
+
+/// The coupling on a day it was not tuned for: the winter peak load against the clear
+/// winter PV, both limits. Confirmed, the plan and the plant within the coupling
+/// tolerance (0.5 % of S/3, 3.3 kW), in four passes (measured: 47-49 kW apart after the
+/// first, 0.5 kW after the fourth), the last one rounded.
+#[test]
+fn a_winter_day_converges_in_four_passes() {
+    for limit in ["puf", "sequence"] {
+        let dir = tempfile::tempdir().unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_gfems"))
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args([
+                "plan",
+                "--limit",
+                limit,
+                "--scenario",
+                "scenarios/default.toml",
+                "--load",
+                "profiles/load_ckt24_winter_peak_day.csv",
+                "--pv",
+                "profiles/pv_tmy3_greensboro_clear_winter.csv",
+                "--out",
+            ])
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v = plan_json(dir.path());
+        assert_eq!(v["confirmation"]["confirmed"], true, "{limit}");
+        let c = &v["plant_coupling"];
+        let passes = c["per_pass"].as_array().unwrap();
+        assert_eq!(passes.len() as u64, c["passes"].as_u64().unwrap());
+        assert!(passes.len() <= 4, "{limit}: {} passes", passes.len());
+        let last = passes.last().unwrap();
+        assert_eq!(last["rounded"], true, "{limit}");
+        let s3 = 2000.0 / 3.0;
+        for k in ["p_error_kw", "q_error_kvar"] {
+            let e = last[k].as_f64().unwrap();
+            assert!(e <= 0.005 * s3, "{limit}: {k} {e}");
+        }
+        assert!(passes[0]["p_error_kw"].as_f64().unwrap() > 10.0 * 0.005 * s3);
+    }
+}
