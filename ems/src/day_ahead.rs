@@ -675,29 +675,34 @@ pub fn plan_profiles(
         // A pass far from the plant only sets the next linearisation point: a looser
         // tolerance. Block groups are rounded once the plan is near the plant: rounding
         // moves the point by a block at most, which this pass's check confirms.
-        let opts = |tol: f64| SolveOptions {
-            tol: if far { FAR_TOL } else { tol },
+        let tol = |tol: f64| if far { FAR_TOL } else { tol };
+        let opts = |t: f64| SolveOptions {
+            tol: tol(t),
             ..SolveOptions::default()
         };
+        // The tolerance of the pass's last solve (the plan's).
+        let solver_tol = tol(if rounding { ROUNDED_TOL } else { RELAXED_TOL });
         plan = match (rounding, relaxed.take()) {
             // The relaxed solve of this same problem, rounded (one re-solve).
-            (true, Some(r)) => pr.round(r, &opts(1e-8)).map_err(Box::new)?,
+            (true, Some(r)) => pr.round(r, &opts(ROUNDED_TOL)).map_err(Box::new)?,
             // Rounded in this pass: at the levels nearest the last relaxed plan (once, in
             // one solve), else relaxed and rounded.
             (true, None) if blocks => {
                 let at_levels = match last_relaxed.take() {
-                    Some(r) => pr.solve_at_levels(&r, &opts(1e-8)).map_err(Box::new)?,
+                    Some(r) => pr
+                        .solve_at_levels(&r, &opts(ROUNDED_TOL))
+                        .map_err(Box::new)?,
                     None => None,
                 };
                 match at_levels {
                     Some(p) => p,
                     None => {
                         let r = pr.solve_relaxed(&opts(RELAXED_TOL)).map_err(Box::new)?;
-                        pr.round(r, &opts(1e-8)).map_err(Box::new)?
+                        pr.round(r, &opts(ROUNDED_TOL)).map_err(Box::new)?
                     }
                 }
             }
-            (true, None) => pr.solve_with(&opts(1e-8)).map_err(Box::new)?,
+            (true, None) => pr.solve_with(&opts(ROUNDED_TOL)).map_err(Box::new)?,
             (false, _) => {
                 let r = pr.solve_relaxed(&opts(RELAXED_TOL)).map_err(Box::new)?;
                 let p = r.plan().clone();
@@ -815,13 +820,7 @@ pub fn plan_profiles(
         }
         pass_log.push(PassLog {
             rounded: rounding,
-            solver_tol: if far {
-                FAR_TOL
-            } else if rounding {
-                1e-8
-            } else {
-                RELAXED_TOL
-            },
+            solver_tol,
             solve_s,
             solves: plan.solver.statuses.len(),
             solver_iterations: plan.solver.iterations,
@@ -1112,6 +1111,9 @@ pub const COUPLING_TOL: f64 = 0.005;
 /// clarabel's tolerance on the relaxed passes before the plan and the plant agree: they
 /// only set the next linearisation point, whose own error is 1e-3 pu and more.
 pub const RELAXED_TOL: f64 = 1e-6;
+
+/// clarabel's tolerance on a rounded pass, whose plan may be the last.
+pub const ROUNDED_TOL: f64 = 1e-8;
 
 /// A pass whose plant P or Q error is above `FAR` times [`COUPLING_TOL`] is far from
 /// the plant: the next pass is solved to [`FAR_TOL`] (on the default day, the first

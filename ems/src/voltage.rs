@@ -103,8 +103,9 @@ pub fn linearise(
     let pf = &plant.pf;
     let v = pf.voltages();
     let zero = Complex64::new(0.0, 0.0);
+    let meter_response = plant::bess::MeterResponse::new(pf, &plant.handles).ok();
     let meter = |dv: &[Complex64]| -> [Complex64; 3] {
-        plant::bess::meter_power_response(pf, &plant.handles, dv).unwrap_or([zero; 3])
+        meter_response.as_ref().map_or([zero; 3], |m| m.power(dv))
     };
     let info = pf.nodes();
     let v_abs: Vec<f64> = nodes.iter().map(|&(k, _)| v[k].norm_sqr().sqrt()).collect();
@@ -289,7 +290,8 @@ pub fn rows(
         for n in cands {
             // Beyond the limit (by more than the margin), a node has a row of its own:
             // the plan's moves need not be along the sensitivity it parallels.
-            let beyond = gap(n, side) > lim.margin_pu;
+            let g = gap(n, side);
+            let beyond = g > lim.margin_pu;
             if taken.len()
                 >= if beyond {
                     BEYOND_ROWS_PER_SIDE
@@ -300,7 +302,6 @@ pub fn rows(
                 break;
             }
             let sv = sens(n);
-            let g = gap(n, side);
             if beyond || !taken.iter().any(|(t, gt)| implied(t, *gt, &sv, g)) {
                 taken.push((sv, g));
                 add(n, side);

@@ -602,31 +602,57 @@ pub fn inverter_currents_a(pf: &PowerFlow, h: &BessHandles) -> Result<[Complex64
     Ok([-i[0], -i[1], -i[2]])
 }
 
-/// The first-order change of the BESS's complex power per phase at the PCC (the
-/// quantity [`measure`] gives as `p_w + j q_var`, VA) for a change `dv` of the node
-/// voltages (V, in the order of [`PowerFlow::nodes`], e.g. from
+/// The BESS's power at its meter, linearised at the present solution of a power flow:
+/// [`MeterResponse::power`] gives the first-order change of the complex power per phase
+/// at the PCC (the quantity [`measure`] gives as `p_w + j q_var`, VA) for a change `dv`
+/// of the node voltages (V, in the order of [`PowerFlow::nodes`], e.g. from
 /// [`PowerFlow::incremental_response`]): with `I` the BESS current out of the metering
 /// element into the PCC, `dS_k = dV_k conj(I_k) + V_k conj(dI_k)`, `dI = -Y_e dV_e`.
-pub fn meter_power_response(
-    pf: &PowerFlow,
-    h: &BessHandles,
-    dv: &[Complex64],
-) -> Result<[Complex64; 3], BessError> {
-    let e = meter_element(pf, h)?;
-    let zero = Complex64::new(0.0, 0.0);
-    let i = pf.element_currents(e);
-    let dv_e: Vec<Complex64> = e.nodes.iter().map(|k| k.map_or(zero, |k| dv[k])).collect();
-    let di = e.y.mul_vec(&dv_e);
-    let v = pf.voltages();
-    Ok([0, 1, 2].map(|k| {
-        let c = 3 + k;
-        let vk = e.nodes[c].map_or(zero, |n| v[n]);
-        dv_e[c] * (-i[c]).conj() + vk * (-di[c]).conj()
-    }))
+/// The element and its present currents are found once, for any number of `dv`.
+pub struct MeterResponse<'a> {
+    element: &'a crate::phasor::CompiledElement,
+    /// The element's present conductor currents and voltages.
+    i: Vec<Complex64>,
+    v: Vec<Complex64>,
+}
+
+impl<'a> MeterResponse<'a> {
+    /// The meter of `h` at the present solution of `pf`.
+    pub fn new(pf: &'a PowerFlow, h: &BessHandles) -> Result<Self, BessError> {
+        let element = meter_element(pf, h)?;
+        let v = pf.voltages();
+        Ok(Self {
+            element,
+            i: pf.element_currents(element),
+            v: element
+                .nodes
+                .iter()
+                .map(|k| k.map_or(Complex64::new(0.0, 0.0), |k| v[k]))
+                .collect(),
+        })
+    }
+
+    /// The change of the BESS's power per phase for the node-voltage change `dv`, VA.
+    pub fn power(&self, dv: &[Complex64]) -> [Complex64; 3] {
+        let zero = Complex64::new(0.0, 0.0);
+        let e = self.element;
+        let dv_e: Vec<Complex64> = e.nodes.iter().map(|k| k.map_or(zero, |k| dv[k])).collect();
+        let di = e.y.mul_vec(&dv_e);
+        [0, 1, 2].map(|k| {
+            let c = 3 + k;
+            dv_e[c] * (-self.i[c]).conj() + self.v[c] * (-di[c]).conj()
+        })
+    }
+
+    /// The PCC's system nodes (the metering element's conductors 3..5).
+    pub fn pcc_nodes(&self) -> [Option<usize>; 3] {
+        let n = &self.element.nodes;
+        [n[3], n[4], n[5]]
+    }
 }
 
 /// The metering element in the compiled circuit: its conductors 3..5 are the PCC side.
-pub fn meter_element<'a>(
+fn meter_element<'a>(
     pf: &'a PowerFlow,
     h: &BessHandles,
 ) -> Result<&'a crate::phasor::CompiledElement, BessError> {

@@ -1139,7 +1139,7 @@ pub const SEQUENCE_REFINEMENTS: usize = 3;
 /// without new power-flow solutions: each probe direction (1 W, or 1 var, more drawn at
 /// a PCC phase node, `dI = conj(dS / V_k)`) goes through
 /// [`PowerFlow::incremental_response`] (every load on its own voltage law), the BESS's
-/// power change is [`bess::meter_power_response`] of the voltage change and the change
+/// power change is [`bess::MeterResponse::power`] of the voltage change and the change
 /// of (V2, V0) its Fortescue transform at the PCC. Six directions
 /// ([`PowerFlow::incremental_responses`], one batch) of `1 + SEQUENCE_REFINEMENTS` solves
 /// with the factored `Y` each, against the fourteen power-flow solutions of the central
@@ -1153,9 +1153,9 @@ pub fn sequence_model_incremental(
     let base = bess::measure(pf, handles)?;
     let vbase = base.v_seq.positive.norm() / base.v1_pu;
     let sph = handles.rating_va / 3.0;
-    let e = bess::meter_element(pf, handles)?;
+    let meter = bess::MeterResponse::new(pf, handles)?;
     let zero = Complex64::new(0.0, 0.0);
-    let pcc: [Option<usize>; 3] = [e.nodes[3], e.nodes[4], e.nodes[5]];
+    let pcc = meter.pcc_nodes();
     let v = pf.voltages();
     // The six probe directions' injections, then their responses in one batch.
     let mut sets: Vec<Vec<(usize, Complex64)>> = Vec::with_capacity(6);
@@ -1194,7 +1194,7 @@ pub fn sequence_model_incremental(
     let mut dx = [[0.0; 6]; 6];
     let mut dy = [[0.0; 6]; 4];
     for (j, dv) in responses.iter().enumerate() {
-        let s = bess::meter_power_response(pf, handles, dv)?;
+        let s = meter.power(dv);
         let x = [
             s[0].re / sph,
             s[1].re / sph,

@@ -217,21 +217,14 @@ pub(super) fn build(
     for (gi, g) in pr.groups.iter().enumerate() {
         for t in 0..t_n {
             if let Shed::Var(j) = shed[gi][t] {
+                // The value of shedding the group whole in the interval.
                 let d: f64 = g.p_kw[t].iter().sum::<f64>() / pb;
-                q[j] += g.priority * dt_h * d;
-            }
-        }
-    }
-    if pr.proximal_weight > 0.0 {
-        // rho/2 v (x - x0)^2 = 1/2 (rho v) x^2 - rho v x0 x + const.
-        for (gi, g) in pr.groups.iter().enumerate() {
-            for t in 0..t_n {
-                let (Shed::Var(j), Some(sl)) = (shed[gi][t], pr.loss_slope_at(t)) else {
-                    continue;
-                };
-                let v = g.priority * dt_h * g.p_kw[t].iter().sum::<f64>() / pb;
+                let v = g.priority * dt_h * d;
+                q[j] += v;
+                // The proximal term about the slope's point:
+                // rho/2 v (x - x0)^2 = 1/2 (rho v) x^2 - rho v x0 x + const.
                 let h = pr.proximal_weight * v;
-                if h > 0.0 {
+                if let (Some(sl), true) = (pr.loss_slope_at(t), h > 0.0) {
                     p_trip.push((j, j, h));
                     q[j] -= h * sl.x0[gi];
                 }

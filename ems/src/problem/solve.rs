@@ -319,7 +319,7 @@ impl DispatchProblem {
         let fixed = self.initial_fixed();
         let stage = solve_stage(self, &fixed, false, true, opts, "relaxed", &mut stats)?
             .expect("slack allowed");
-        let plan = self.plan_from(&stage, &stats, wall, None);
+        let plan = self.plan_from(&stage, &stats, wall);
         Ok(Relaxed {
             stage,
             fixed,
@@ -335,11 +335,12 @@ impl DispatchProblem {
             stage,
             fixed,
             stats,
-            ..
+            plan: relaxed_plan,
         } = relaxed;
         let wall = Instant::now();
-        let mut plan = self.round_and_plan(stage, fixed, stats, wall, opts)?;
-        plan.solver.wall_time_s += relaxed.plan.solver.wall_time_s;
+        let relaxed_wall_s = relaxed_plan.solver.wall_time_s;
+        let mut plan = self.round_and_plan(stage, fixed, stats, wall, opts, Some(relaxed_plan))?;
+        plan.solver.wall_time_s += relaxed_wall_s;
         Ok(plan)
     }
 
@@ -382,16 +383,8 @@ impl DispatchProblem {
         else {
             return Ok(None);
         };
-        let mut plan = self.plan_from(&stage, &stats, wall, None);
-        let relaxed_obj = rounding_objective(self, relaxed_plan);
-        let rounded_obj = rounding_objective(self, &plan);
-        plan.rounding = Some(Rounding {
-            relaxed_objective: relaxed_obj,
-            rounded_objective: rounded_obj,
-            relative_gap: (rounded_obj - relaxed_obj) / relaxed_obj.abs().max(1e-9),
-            rounded_up: Vec::new(),
-            intervals: None,
-        });
+        let mut plan = self.plan_from(&stage, &stats, wall);
+        plan.rounding = Some(rounding_of(self, relaxed_plan, &plan, Vec::new(), None));
         self.snap_levels(&mut plan, None);
         Ok(Some(plan))
     }
@@ -411,7 +404,8 @@ impl DispatchProblem {
     }
 
     /// Block rounding (module doc) from the relaxed `stage` solved with `fixed`, for
-    /// every interval or the first `opts.round_first`; then the plan.
+    /// every interval or the first `opts.round_first`; then the plan. `relaxed_plan`:
+    /// the stage's plan when the caller has it already.
     fn round_and_plan(
         &self,
         mut stage: Stage,
@@ -419,13 +413,13 @@ impl DispatchProblem {
         mut stats: Stats,
         wall: Instant,
         opts: &SolveOptions,
+        relaxed_plan: Option<Plan>,
     ) -> Result<Plan, ProblemError> {
         let t_n = self.intervals();
         let mut rounding = None;
         let block_groups = self.block_groups();
         if opts.round_blocks && !block_groups.is_empty() {
-            let relaxed_plan = self.plan_from(&stage, &stats, wall, None);
-            let relaxed_obj = rounding_objective(self, &relaxed_plan);
+            let relaxed_plan = relaxed_plan.unwrap_or_else(|| self.plan_from(&stage, &stats, wall));
             // Priority levels, most valuable first; the block groups of one level are
             // rounded together and re-solved once.
             let mut levels_desc: Vec<f64> = block_groups
@@ -477,17 +471,18 @@ impl DispatchProblem {
                     }
                 }
             }
-            let plan = self.plan_from(&stage, &stats, wall, None);
-            let rounded_obj = rounding_objective(self, &plan);
-            rounding = Some(Rounding {
-                relaxed_objective: relaxed_obj,
-                rounded_objective: rounded_obj,
-                relative_gap: (rounded_obj - relaxed_obj) / relaxed_obj.abs().max(1e-9),
-                rounded_up,
-                intervals: opts.round_first,
-            });
+            rounding = Some((relaxed_plan, rounded_up));
         }
-        let mut plan = self.plan_from(&stage, &stats, wall, rounding);
+        let mut plan = self.plan_from(&stage, &stats, wall);
+        if let Some((relaxed_plan, rounded_up)) = rounding {
+            plan.rounding = Some(rounding_of(
+                self,
+                &relaxed_plan,
+                &plan,
+                rounded_up,
+                opts.round_first,
+            ));
+        }
         if opts.round_blocks {
             self.snap_levels(&mut plan, opts.round_first);
         }
@@ -512,13 +507,7 @@ impl DispatchProblem {
     }
 
     /// Turn a solved stage into a plan: polish, totals, objective, checker, binding.
-    fn plan_from(
-        &self,
-        st: &Stage,
-        stats: &Stats,
-        wall: Instant,
-        rounding: Option<Rounding>,
-    ) -> Plan {
+    fn plan_from(&self, st: &Stage, stats: &Stats, wall: Instant) -> Plan {
         let t_n = self.intervals();
         let pb = self.bess.phase_rating_kva();
         let dt_h = self.dt_h();
@@ -612,7 +601,7 @@ impl DispatchProblem {
             vset_pu,
             objective: ObjectiveTerms::default(),
             totals: Totals::default(),
-            rounding,
+            rounding: None,
             violations: Vec::new(),
             binding: Vec::new(),
             max_simultaneous_kw: max_sim,
@@ -778,10 +767,10 @@ impl Resolver {
                 }
                 // Only the first intervals are rounded: from the kept solver's relaxed
                 // solution, as `solve_with` rounds its own.
-                return pr.round_and_plan(stage, pr.initial_fixed(), stats, wall, &self.opts);
+                return pr.round_and_plan(stage, pr.initial_fixed(), stats, wall, &self.opts, None);
             }
         }
-        let mut plan = pr.plan_from(&stage, &stats, wall, None);
+        let mut plan = pr.plan_from(&stage, &stats, wall);
         if self.opts.round_blocks {
             pr.snap_levels(&mut plan, self.opts.round_first);
         }
@@ -849,8 +838,6 @@ pub(super) fn totals_of(pr: &DispatchProblem, plan: &Plan) -> Totals {
     t
 }
 
-/// The objective of a plan, by term, in physical units (weights x kWh or kW; slack
-/// penalty on the plan's violations of the slackable constraints).
 /// The objective [`Rounding`] compares: [`objective_of`], without the checker's
 /// findings on a plan solved without slack (a relaxed solve to 1e-6 can end some 1e-5 of
 /// the capacity past an SOC bound, which the slack's price would count as hundreds).
@@ -864,6 +851,27 @@ fn rounding_objective(pr: &DispatchProblem, plan: &Plan) -> f64 {
         }
 }
 
+/// The [`Rounding`] of `rounded` against `relaxed` (both plans of `pr`'s kind).
+fn rounding_of(
+    pr: &DispatchProblem,
+    relaxed: &Plan,
+    rounded: &Plan,
+    rounded_up: Vec<String>,
+    intervals: Option<usize>,
+) -> Rounding {
+    let relaxed_objective = rounding_objective(pr, relaxed);
+    let rounded_objective = rounding_objective(pr, rounded);
+    Rounding {
+        relaxed_objective,
+        rounded_objective,
+        relative_gap: (rounded_objective - relaxed_objective) / relaxed_objective.abs().max(1e-9),
+        rounded_up,
+        intervals,
+    }
+}
+
+/// The objective of a plan, by term, in physical units (weights x kWh or kW; slack
+/// penalty on the plan's violations of the slackable constraints).
 pub fn objective_of(pr: &DispatchProblem, plan: &Plan) -> ObjectiveTerms {
     let dt_h = pr.dt_h();
     let w = &pr.weights;

@@ -301,30 +301,46 @@ fn the_closed_loop_with_voltages_in_the_dispatch_holds_range_a() {
 /// The nodes whose voltages count (`PlanningPlant::service_nodes`, the plan's
 /// constrained nodes, the closed loop's and the confirmation's extremes): every phase
 /// node of each bus with a load on IEEE 123, and the PCC's; no node of a bus without load
-/// (IEEE 123 has junctions and regulator outputs without, as IEEE 34 has its regulators'
-/// input buses), nor of the plant's own buses. Counted from the feeder's own load list.
+/// (IEEE 123 has junctions without, as bus 13 and 18 of its trunk; IEEE 34 has its
+/// regulators' input buses), nor of the plant's own buses. From IEEE123Loads.DSS: S1a is
+/// the load at bus 1 (phase a), no load is at 13 or 18.
 #[test]
 fn the_voltages_that_count_are_at_the_loads_and_the_pcc() {
     let p = plant();
     let nodes = p.pf.nodes();
-    let mut load_buses: std::collections::HashSet<String> =
+    let want: Vec<usize> = p.service_nodes.clone();
+    let bus_of = |i: usize| nodes[i].bus.as_str();
+    let named = |bus: &str| {
+        (0..nodes.len())
+            .filter(|&i| nodes[i].bus == bus && (1..=3).contains(&nodes[i].node))
+            .collect::<Vec<_>>()
+    };
+    // Bus 1's phase nodes (a load's bus), the PCC's; not 13's or 18's.
+    for bus in ["1", p.handles.pcc_bus.as_str()] {
+        let on = named(bus);
+        assert!(!on.is_empty(), "bus {bus} in the feeder");
+        assert!(on.iter().all(|i| want.contains(i)), "bus {bus}");
+    }
+    for bus in ["13", "18"] {
+        let on = named(bus);
+        assert!(!on.is_empty(), "bus {bus} in the feeder");
+        assert!(on.iter().all(|i| !want.contains(i)), "bus {bus}");
+    }
+    assert!(want
+        .iter()
+        .all(|&i| !bus_of(i).starts_with("bess_") && !bus_of(i).starts_with("gt_")));
+    // Every phase node a load connects to is in.
+    for l in
         p.pf.network()
             .loads
             .iter()
             .filter(|l| l.enabled && !l.name.starts_with("probe_"))
-            .map(|l| l.bus1.bus.to_ascii_lowercase())
-            .collect();
-    load_buses.insert(p.handles.pcc_bus.to_ascii_lowercase());
-    let want: Vec<usize> = (0..nodes.len())
-        .filter(|&i| {
-            (1..=3).contains(&nodes[i].node)
-                && load_buses.contains(&nodes[i].bus)
-                && !nodes[i].bus.starts_with("bess_")
-                && !nodes[i].bus.starts_with("gt_")
-        })
-        .collect();
-    assert_eq!(p.service_nodes, want);
-    // Some feeder phase nodes are left out (buses without load), none of a load bus.
+    {
+        for i in named(&l.bus1.bus.to_ascii_lowercase()) {
+            assert!(want.contains(&i), "load {} at {}", l.name, bus_of(i));
+        }
+    }
+    // Some feeder phase nodes are left out (buses without load).
     let feeder_phase_nodes = (0..nodes.len())
         .filter(|&i| {
             (1..=3).contains(&nodes[i].node)
